@@ -1,0 +1,19 @@
+# The semdrive pipeline (DESIGN.md, "The pipeline"). `dvc repro` runs it on the
+# embedded world; stages are added issue by issue.
+stages:
+  simulate:
+    cmd: semdrive simulate world=${world} out_dir=data/${world}
+    deps:
+      - conf/simulate.yaml
+      - conf/world/${world}.yaml
+      - src/semdrive/world
+      - src/semdrive/sensors
+      - src/semdrive/recording
+    outs:
+      - data/${world}/maps
+      - data/${world}/world:
+          cache: false
+      - data/${world}/recordings
+    metrics:
+      - data/${world}/simulate_summary.json:
+          cache: false

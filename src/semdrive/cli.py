@@ -1,0 +1,80 @@
+"""The ``semdrive`` command: one subcommand per pipeline stage or tool.
+
+Stage subcommands take Hydra overrides (``semdrive simulate world=tiny``);
+the stand-alone map tools take the flags fixed in DESIGN.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+
+log = logging.getLogger("semdrive")
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from semdrive.config import load_config, to_dict
+    from semdrive.world.simulate import simulate_world
+
+    cfg = load_config("simulate", args.overrides)
+    summary = simulate_world(to_dict(cfg.world), cfg.out_dir, workers=int(cfg.workers))
+    print(json.dumps({k: v for k, v in summary.items() if k != "routes"}, indent=2))
+    return 0
+
+
+def _world_report(args: argparse.Namespace) -> int:
+    from semdrive.world.plausibility import plausibility_report
+
+    report = plausibility_report(args.out_dir)
+    print(json.dumps(report, indent=2))
+    return 0 if report["red_light_crossings"] == 0 else 1
+
+
+def _match(args: argparse.Namespace) -> int:
+    from semdrive.maps.matching import match_csv
+
+    match_csv(args.map, args.gps, args.out)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="semdrive", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    simulate = sub.add_parser("simulate", help="generate the embedded world's recordings")
+    simulate.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. world=tiny")
+    simulate.set_defaults(run=_simulate)
+
+    report = sub.add_parser(
+        "world-report", help="plausibility of a simulated world against its ground truth"
+    )
+    report.add_argument("out_dir", help="the simulate stage's out_dir, e.g. data/embedded")
+    report.set_defaults(run=_world_report)
+
+    match = sub.add_parser("match", help="HMM map matching of GPS traces to OSM roads")
+    match.add_argument("--map", required=True, help="OSM map (.osm.pbf or .osm)")
+    match.add_argument("--gps", required=True, help="trace CSV (time, lat, lon) or a folder")
+    match.add_argument("--out", required=True, help="matched CSV, or a folder for a folder")
+    match.set_defaults(run=_match)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(asctime)s %(name)s %(levelname)s: %(message)s",
+    )
+    try:
+        return int(args.run(args))
+    except (FileNotFoundError, ValueError) as error:
+        log.error("%s", error)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

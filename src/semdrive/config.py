@@ -1,0 +1,38 @@
+"""Hydra configuration: one ``conf/`` tree for the CLI stages, training and evaluation.
+
+The stages compose their config with Hydra's compose API, so ``semdrive
+simulate world=tiny`` takes the same overrides as ``python src/train.py``.
+No ``${hydra:...}`` interpolation is used: paths stay plain and DVC can track them.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+from omegaconf import DictConfig, OmegaConf
+
+
+def conf_dir() -> Path:
+    """The ``conf/`` folder: ``$SEMDRIVE_CONF_DIR`` or the repository's own."""
+    env = os.environ.get("SEMDRIVE_CONF_DIR")
+    path = Path(env) if env else Path(__file__).resolve().parents[2] / "conf"
+    if not path.is_dir():
+        raise FileNotFoundError(
+            f"config folder {path} not found; set SEMDRIVE_CONF_DIR to the repository's conf/"
+        )
+    return path
+
+
+def load_config(name: str, overrides: Sequence[str] = ()) -> DictConfig:
+    """Compose ``conf/<name>.yaml`` with command-line style overrides."""
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name=name, overrides=list(overrides))
+    OmegaConf.resolve(cfg)
+    return cfg
+
+
+def to_dict(cfg: DictConfig) -> dict:
+    return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]

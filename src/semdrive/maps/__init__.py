@@ -1,0 +1,1 @@
+"""Road map from OSM, HMM map matching, semantic map features and visual map renders."""

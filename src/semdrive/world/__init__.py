@@ -1,0 +1,1 @@
+"""The embedded world: real OSM map sources, SUMO traffic and the ego vehicle."""

@@ -1,0 +1,253 @@
+"""The ``simulate`` stage: map sources -> SUMO -> sensors -> Drive360-layout recordings.
+
+Writes, under ``out_dir``:
+``maps/`` (the OSM files a user-side map matcher reads), ``world/`` (SUMO nets
+and camera scenes, a build cache), ``recordings/<route>/`` (camera JPEGs,
+label PNGs, ``recording.csv``, ``ground_truth.csv``, ``route.json``) and
+``simulate_summary.json``. Each route runs in its own process (libsumo allows
+one simulation per process) and appears only when it is complete.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import pickle
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from semdrive.io import atomic_path, write_json
+from semdrive.recording.writer import RouteWriter
+from semdrive.sensors.camera import CameraRenderer
+from semdrive.sensors.can import CanConfig, can_speed_kmh, steering_wheel_angle_deg
+from semdrive.sensors.gps import GpsConfig, simulate_gps
+from semdrive.sensors.scene import StaticScene
+from semdrive.sensors.trajectory import smooth_path
+from semdrive.world.ground_truth import (
+    DISTANCE_CAP_M,
+    OsmPointFeatures,
+    distances_along_path,
+    read_point_features,
+)
+from semdrive.world.osm_sources import MapSource, prepare_map
+from semdrive.world.state import WorldFrame
+from semdrive.world.traffic import count_red_light_crossings, simulate_route
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RouteJob:
+    index: int
+    route: dict[str, Any]
+    world: dict[str, Any]
+    map_source: MapSource
+    scene_path: Path
+    recordings_root: Path
+    maps_root: Path
+
+
+def _photometric(rng: np.random.Generator, jitter: float) -> dict[str, float]:
+    """One chapter's lighting and camera response (a chapter is one stretch of a drive)."""
+    return {
+        "brightness": float(1.0 + rng.uniform(-jitter, jitter)),
+        "contrast": float(1.0 + rng.uniform(-jitter, jitter)),
+        "colour_r": float(1.0 + rng.uniform(-jitter, jitter) / 2),
+        "colour_g": float(1.0 + rng.uniform(-jitter, jitter) / 2),
+        "colour_b": float(1.0 + rng.uniform(-jitter, jitter) / 2),
+        "noise_std": float(rng.uniform(1.0, 4.0)),
+    }
+
+
+def _frames_to_table(frames: list[WorldFrame]) -> pd.DataFrame:
+    return pd.DataFrame(
+        {
+            "time": [f.time_s for f in frames],
+            "chapter": [f.chapter for f in frames],
+            "driver_profile": [f.driver_profile for f in frames],
+            "x": [f.ego_x for f in frames],
+            "y": [f.ego_y for f in frames],
+            "sumo_heading_rad": [f.ego_heading_rad for f in frames],
+            "speed_mps": [f.ego_speed_mps for f in frames],
+            "true_latitude": [f.ego_lat for f in frames],
+            "true_longitude": [f.ego_lon for f in frames],
+            "sumo_edge": [f.ego_edge for f in frames],
+            "true_osm_way_id": pd.array([f.osm_way_id for f in frames], dtype="Int64"),
+            "speed_limit_kmh": [round(f.ego_speed_limit_mps * 3.6) for f in frames],
+            "traffic_light_state": [f.next_signal_state or "" for f in frames],
+            "distance_to_traffic_light_m": [
+                np.nan if f.next_signal_distance_m is None else f.next_signal_distance_m
+                for f in frames
+            ],
+        }
+    )
+
+
+def simulate_one_route(job: RouteJob) -> dict[str, Any]:
+    """Simulate, sense, render and write one route; return its summary figures."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    world, route = job.world, job.route
+    sensors = world["sensors"]
+    seed_seq = np.random.SeedSequence([int(world["seed"]), job.index])
+    sensor_rng, render_rng, light_rng = (np.random.default_rng(s) for s in seed_seq.spawn(3))
+    sumo_seed = int(seed_seq.generate_state(1)[0] % 2**31)
+
+    started = time.perf_counter()
+    frames = list(simulate_route(job.map_source, route, world, sumo_seed))
+    if not frames:
+        raise RuntimeError(f"route {route['name']}: the simulation produced no frames")
+    simulated = time.perf_counter()
+
+    table = _frames_to_table(frames)
+    path = smooth_path(table.x.to_numpy(), table.y.to_numpy(), table.sumo_heading_rad.to_numpy())
+    can_cfg = CanConfig(**sensors["can"])
+    steering = steering_wheel_angle_deg(path.curvature_1pm, can_cfg, sensors["rate_hz"], sensor_rng)
+    speed_kmh = can_speed_kmh(table.speed_mps.to_numpy(), can_cfg, sensor_rng)
+    gps = simulate_gps(
+        table.time.to_numpy(),
+        table.true_latitude.to_numpy(),
+        table.true_longitude.to_numpy(),
+        GpsConfig(**sensors["gps"]),
+        sensor_rng,
+    )
+    features: OsmPointFeatures = read_point_features(job.map_source.osm_path)
+    distances = distances_along_path(
+        table.true_latitude.to_numpy(), table.true_longitude.to_numpy(), path.distance_m, features
+    )
+    table["frame"] = table.groupby("chapter").cumcount()
+    table["curvature_1pm"] = path.curvature_1pm
+    # bearing: clockwise from north, from the smoothed mathematical heading
+    table["true_bearing_deg"] = np.mod(90.0 - np.degrees(path.heading_rad), 360.0)
+    tl = table["distance_to_traffic_light_m"]
+    table["distance_to_traffic_light_m"] = tl.where(tl <= DISTANCE_CAP_M)
+    table["distance_to_intersection_m"] = distances["intersection"]
+    table["distance_to_crossing_m"] = distances["crossing"]
+    table["distance_to_yield_m"] = distances["yield"]
+    table["gps_error_m"] = gps.error_m
+    table["gps_new_fix"] = gps.is_fix
+    table["gps_outlier"] = gps.is_outlier
+    table["gpsLatitude"] = gps.latitude
+    table["gpsLongitude"] = gps.longitude
+    table["gpsPrecision"] = gps.precision_m
+    table["canSteering"] = steering
+    table["canSpeed"] = speed_kmh
+
+    with job.scene_path.open("rb") as handle:
+        scene: StaticScene = pickle.load(handle)
+    camera_cfg = dict(sensors["camera"])
+    jpeg_quality = int(camera_cfg.pop("jpeg_quality"))
+    jitter = float(camera_cfg.pop("photometric_jitter"))
+    renderer = CameraRenderer(scene, **camera_cfg)
+    chapters = sorted(table.chapter.unique())
+    lighting = {int(c): _photometric(light_rng, jitter) for c in chapters}
+
+    render_s = 0.0
+    cameras, labels = [], []
+    with RouteWriter(job.recordings_root, route["name"], jpeg_quality=jpeg_quality) as writer:
+        for i, frame in enumerate(frames):
+            t0 = time.perf_counter()
+            rgb, label = renderer.render(
+                frame.ego_x,
+                frame.ego_y,
+                float(path.heading_rad[i]),
+                frame.agents,
+                frame.signal_states,
+                photometric=lighting[frame.chapter],
+                rng=render_rng,
+            )
+            render_s += time.perf_counter() - t0
+            camera_path, label_path = writer.write_frame(
+                frame.chapter, int(table.frame.iat[i]), rgb, label
+            )
+            cameras.append(camera_path)
+            labels.append(label_path)
+        table["cameraFront"] = cameras
+        table["cameraFrontLabel"] = labels
+        map_file = job.map_source.osm_path
+        info = {
+            "route": route["name"],
+            "map": route["map"],
+            "map_file": str(Path("..") / map_file.relative_to(job.maps_root.parent)),
+            "duration_s": float(table.time.iloc[-1] - table.time.iloc[0] + 0.1),
+            "frames": len(table),
+            "chapters": {
+                str(c): str(table.driver_profile[table.chapter == c].iloc[0]) for c in chapters
+            },
+            "seed": int(world["seed"]),
+            "sumo_seed": sumo_seed,
+            "camera": sensors["camera"],
+        }
+        writer.write_tables(table, table, info)
+    finished = time.perf_counter()
+    return {
+        "route": route["name"],
+        "map": route["map"],
+        "frames": len(table),
+        "hours": len(table) / sensors["rate_hz"] / 3600.0,
+        "red_light_crossings": count_red_light_crossings(frames),
+        "simulation_s": simulated - started,
+        "render_s": render_s,
+        "total_s": finished - started,
+    }
+
+
+def _scene_file(source: MapSource, world_dir: Path, seed: int) -> Path:
+    """Build the camera's static scene for a map once; workers unpickle it."""
+    path = world_dir / f"{source.name}.scene.pkl"
+    if path.exists() and path.stat().st_mtime >= source.net_path.stat().st_mtime:
+        return path
+    scene = StaticScene.from_files(source.net_path, source.osm_path, seed=seed)
+    with atomic_path(path) as tmp, tmp.open("wb") as handle:
+        pickle.dump(scene, handle, protocol=pickle.HIGHEST_PROTOCOL)
+    return path
+
+
+def simulate_world(world: dict[str, Any], out_dir: Path | str, workers: int = 2) -> dict[str, Any]:
+    """Run the whole embedded world; return (and write) the summary."""
+    out_dir = Path(out_dir)
+    maps_root, world_dir, recordings = out_dir / "maps", out_dir / "world", out_dir / "recordings"
+    for folder in (maps_root, world_dir, recordings):
+        folder.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    sources: dict[str, MapSource] = {}
+    scenes: dict[str, Path] = {}
+    used_maps = {r["map"] for r in world["routes"]}
+    for name, spec in world["maps"].items():
+        if name not in used_maps:
+            continue
+        sources[name] = prepare_map(name, spec, world_dir, maps_dir=maps_root)
+        scenes[name] = _scene_file(sources[name], world_dir, int(world["seed"]))
+    unknown = used_maps - set(sources)
+    if unknown:
+        raise ValueError(f"routes use maps {sorted(unknown)} that world.maps does not define")
+    prepared = time.perf_counter()
+
+    jobs = [
+        RouteJob(i, dict(r), world, sources[r["map"]], scenes[r["map"]], recordings, maps_root)
+        for i, r in enumerate(world["routes"])
+    ]
+    jobs.sort(key=lambda j: -float(j.route["duration_s"]))  # longest first packs workers best
+    if workers <= 1:
+        results = [simulate_one_route(j) for j in jobs]
+    else:
+        with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+            results = list(pool.imap_unordered(simulate_one_route, jobs))
+    results.sort(key=lambda r: r["route"])
+    finished = time.perf_counter()
+    summary = {
+        "world": world["name"],
+        "routes": results,
+        "hours": sum(r["hours"] for r in results),
+        "frames": sum(r["frames"] for r in results),
+        "red_light_crossings": sum(r["red_light_crossings"] for r in results),
+        "prepare_maps_s": prepared - started,
+        "wall_s": finished - started,
+        "workers": workers,
+    }
+    write_json(summary, out_dir / "simulate_summary.json")
+    return summary
