@@ -1,0 +1,79 @@
+"""CAN, GPS and path geometry of the embedded world's sensors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from semdrive.sensors.can import CanConfig, can_speed_kmh, steering_wheel_angle_deg
+from semdrive.sensors.gps import GpsConfig, simulate_gps
+from semdrive.sensors.trajectory import smooth_path
+from semdrive.world.ground_truth import distance_ahead_m
+
+
+def _circle(radius_m: float, clockwise: bool, n: int = 800) -> tuple[np.ndarray, np.ndarray]:
+    angle = np.linspace(0.0, np.pi, n)  # starts heading east at the origin
+    return radius_m * np.sin(angle), radius_m * (1 - np.cos(angle)) * (-1 if clockwise else 1)
+
+
+@pytest.mark.parametrize("clockwise", [False, True])
+def test_curvature_and_steering_sign_of_a_known_circle(clockwise: bool) -> None:
+    x, y = _circle(50.0, clockwise)
+    path = smooth_path(x, y, np.zeros_like(x))
+    inner = path.curvature_1pm[100:-100]
+    sign = -1 if clockwise else 1
+    assert np.allclose(inner, sign / 50.0, rtol=0.02)
+    cfg = CanConfig(steering_noise_deg=0.0)
+    wheel = steering_wheel_angle_deg(inner, cfg, 10.0, np.random.default_rng(0))
+    expected = np.degrees(np.arctan(cfg.wheelbase_m / 50.0)) * cfg.steering_ratio
+    assert np.allclose(wheel, sign * expected, rtol=0.02)  # + = left, about 46 deg
+
+
+def test_polyline_kinks_are_smoothed_and_stops_do_not_divide_by_zero() -> None:
+    # a straight road with a 10 degree kink at x = 100, and a 3 s stop before it
+    x = np.concatenate([np.linspace(0, 100, 200), np.full(30, 100.0), 100 + np.arange(1, 200)])
+    y = np.concatenate([np.zeros(230), np.arange(1, 200) * np.tan(np.radians(10))])
+    path = smooth_path(x, y, np.zeros_like(x))
+    assert np.isfinite(path.curvature_1pm).all()
+    assert np.abs(path.curvature_1pm).max() < 0.1  # a kink is not an infinite curvature
+    assert path.heading_rad[-1] == pytest.approx(np.radians(10), abs=1e-3)
+    assert np.ptp(path.curvature_1pm[200:230]) == 0  # held while stopped
+
+
+def test_steering_leads_the_path_by_the_lag() -> None:
+    curvature = np.zeros(100)
+    curvature[50:] = 0.02
+    cfg = CanConfig(lag_s=0.3, steering_noise_deg=0.0)
+    wheel = steering_wheel_angle_deg(curvature, cfg, 10.0, np.random.default_rng(0))
+    assert wheel[46] == 0 and wheel[47] > 0  # the wheel turns 3 rows before the path does
+
+
+def test_can_speed_is_km_per_hour_and_never_negative() -> None:
+    speed = can_speed_kmh(np.array([0.0, 0.0, 10.0]), CanConfig(), np.random.default_rng(0))
+    assert speed[0] == speed[1] == 0.0
+    assert speed[2] == pytest.approx(36.0, abs=1.0)
+
+
+def test_gps_holds_fixes_at_one_hertz_with_the_configured_error() -> None:
+    time_s = np.arange(0, 1800, 0.1)
+    lat = np.full_like(time_s, 60.17)
+    lon = 24.94 + time_s * 1e-6
+    cfg = GpsConfig(noise_m=3.0, drift_m=2.0, outlier_rate=0.02, outlier_m=30.0)
+    gps = simulate_gps(time_s, lat, lon, cfg, np.random.default_rng(1))
+    assert gps.is_fix.sum() == 1800
+    assert (np.diff(gps.latitude[:10]) == 0).all()  # held between fixes
+    error_at_fix = gps.error_m[gps.is_fix & ~gps.is_outlier]
+    expected = np.hypot(3.0, 2.0) * np.sqrt(np.pi / 2)  # mean of a 2-D Rayleigh
+    assert np.mean(error_at_fix) == pytest.approx(expected, rel=0.25)
+    assert 0.005 < gps.is_outlier[gps.is_fix].mean() < 0.04
+    assert (gps.precision_m[gps.is_outlier] == 30.0).all()
+    again = simulate_gps(time_s, lat, lon, cfg, np.random.default_rng(1))
+    assert np.array_equal(again.latitude, gps.latitude)  # seeded
+
+
+def test_distance_ahead_is_capped_and_nan_after_the_last_event() -> None:
+    s = np.array([0.0, 10.0, 100.0, 300.0, 310.0])
+    ahead = distance_ahead_m(s, np.array([20.0, 305.0]))
+    assert ahead[:4].tolist() == [20.0, 10.0, 205.0, 5.0]
+    assert np.isnan(ahead[4])  # nothing ahead any more
+    assert np.isnan(distance_ahead_m(np.array([0.0]), np.array([260.0]))[0])  # over the cap
