@@ -77,3 +77,51 @@ def test_distance_ahead_is_capped_and_nan_after_the_last_event() -> None:
     assert ahead[:4].tolist() == [20.0, 10.0, 205.0, 5.0]
     assert np.isnan(ahead[4])  # nothing ahead any more
     assert np.isnan(distance_ahead_m(np.array([0.0]), np.array([260.0]))[0])  # over the cap
+
+
+def _osm(tmp_path, nodes: dict[int, tuple[float, float, dict]], ways: list[tuple[list[int], dict]]):
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>', '<osm version="0.6">']
+    for node_id, (lat, lon, tags) in nodes.items():
+        inner = "".join(f'<tag k="{k}" v="{v}"/>' for k, v in tags.items())
+        lines.append(f'<node id="{node_id}" version="1" lat="{lat}" lon="{lon}">{inner}</node>')
+    for way_id, (refs, tags) in enumerate(ways, start=1):
+        body = "".join(f'<nd ref="{r}"/>' for r in refs)
+        body += "".join(f'<tag k="{k}" v="{v}"/>' for k, v in tags.items())
+        lines.append(f'<way id="{way_id}" version="1">{body}</way>')
+    path = tmp_path / "map.osm"
+    path.write_text("\n".join([*lines, "</osm>"]))
+    return path
+
+
+def test_ground_truth_distances_along_the_driven_path(tmp_path) -> None:
+    from semdrive.world.ground_truth import distances_along_path, read_point_features
+
+    dlat = 1 / 111_320  # about one metre of latitude
+    # a straight street north with a side street at 300 m (a T-junction), a crossing at
+    # 100 m, a give-way sign on the side street, and a service road (not an intersection)
+    nodes = {
+        1: (60.0, 25.0, {}),
+        2: (60.0 + 100 * dlat, 25.0, {"highway": "crossing"}),
+        3: (60.0 + 300 * dlat, 25.0, {}),
+        4: (60.0 + 600 * dlat, 25.0, {}),
+        5: (60.0 + 300 * dlat, 25.002, {"highway": "give_way"}),
+        6: (60.0 + 300 * dlat, 25.004, {}),
+        7: (60.0 + 500 * dlat, 25.0, {}),
+        8: (60.0 + 500 * dlat, 24.999, {}),
+    }
+    ways = [
+        ([1, 2, 3, 7, 4], {"highway": "residential"}),
+        ([3, 5, 6], {"highway": "residential"}),
+        ([7, 8], {"highway": "service"}),
+    ]
+    features = read_point_features(_osm(tmp_path, nodes, ways))
+    assert len(features.intersection) == 1  # node 3 only; the service road does not count
+    assert len(features.crossing) == 1 and len(features.yield_sign) == 1
+    s = np.arange(0.0, 600.0, 1.0)
+    lat, lon = 60.0 + s * dlat, np.full_like(s, 25.0)
+    ahead = distances_along_path(lat, lon, s, features)
+    assert ahead["crossing"][0] == pytest.approx(100, abs=1.5)
+    assert np.isnan(ahead["crossing"][150])  # passed, none ahead
+    assert ahead["intersection"][60] == pytest.approx(240, abs=1.5)
+    assert np.isnan(ahead["intersection"][0])  # 300 m: beyond the 250 m cap
+    assert np.isnan(ahead["yield"]).all()  # the sign is on the side street, not on our path
