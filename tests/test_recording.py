@@ -38,7 +38,7 @@ def _drive360(tmp_path: Path, rows: int = 25) -> Path:
         _image(tmp_path / cam)
         steer = float(i)  # the file's row i holds the steering of frame i + 10
         lines.append(
-            f",{cam},,,,,47.37{i:02d},8.54,400,3.0,50,{120 - i},\"[10.0, -95.5]\","
+            f',{cam},,,,,47.37{i:02d},8.54,400,3.0,50,{120 - i},"[10.0, -95.5]",'
             f"{steer},{10.0 + i},3"
         )
     csv_path = tmp_path / "drive360challenge_test.csv"

@@ -15,7 +15,7 @@ import pandas as pd
 
 from semdrive.io import atomic_path
 from semdrive.recording.reader import read_recordings
-from semdrive.sensors.labels import colourise
+from semdrive.sensors.labels import colorize
 
 CELL_SCALE = 3
 
@@ -60,7 +60,7 @@ def make_contact_sheet(
         size = (w * CELL_SCALE, h * CELL_SCALE)
         cells = [
             cv2.resize(img, size, interpolation=cv2.INTER_NEAREST)
-            for img in (rgb, colourise(labels))
+            for img in (rgb, colorize(labels))
         ]
         text = np.full((size[1], 300, 3), 255, np.uint8)
         notes = [

@@ -1,0 +1,1 @@
+"""Sequence samples: semantic feature encoding, WebDataset shards and the DataModule."""
