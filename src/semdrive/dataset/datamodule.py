@@ -1,0 +1,196 @@
+"""The LightningDataModule over WebDataset shards (and the same samples from raw files).
+
+A batch is a dict (the contract of ``semdrive.models``):
+``camera`` (B, K, 3, H, W) RGB in [0, 1]; ``here`` and ``tomtom`` (B, K, 3, h, w)
+map renders; ``features`` (B, K, F) the encoded semantic vector n_t; ``target``
+(B, 3, 2) the human's (steering, speed) at t+1, t+2, t+3 s normalised with
+the training split's statistics; ``target_raw`` the same in degrees and km/h;
+``meta`` a list of per-sample dicts (route, frame, subsets, distances).
+
+Training reads shards resampled with replacement, split across nodes and
+workers (so DDP ranks and loader workers see different shards), through a
+shuffle buffer, for a stated number of batches per epoch. A truncated or
+corrupt shard is skipped with a counted warning instead of ending training.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import cv2
+import lightning as L
+import numpy as np
+import torch
+import webdataset as wds
+from torch.utils.data import Dataset
+
+log = logging.getLogger(__name__)
+
+
+class SkipCounter:
+    """A WebDataset error handler that warns, counts and carries on."""
+
+    def __init__(self) -> None:
+        self.skipped = 0
+
+    def __call__(self, error: Exception) -> bool:
+        self.skipped += 1
+        log.warning("skipping unreadable shard data (%d so far): %r", self.skipped, error)
+        return True
+
+
+def _image(data: bytes, size: tuple[int, int] | None) -> torch.Tensor:
+    array = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if array is None:
+        raise ValueError("undecodable image in sample")
+    array = cv2.cvtColor(array, cv2.COLOR_BGR2RGB)
+    if size is not None and (array.shape[1], array.shape[0]) != tuple(size):
+        array = cv2.resize(array, tuple(size), interpolation=cv2.INTER_AREA)
+    return torch.from_numpy(array).permute(2, 0, 1).float().div_(255.0)
+
+
+class SampleDecoder:
+    """Turns a sample's raw fields (from a shard or from raw files) into tensors."""
+
+    def __init__(
+        self,
+        normalisation: Mapping[str, Mapping[str, float]],
+        history: int,
+        camera_size: tuple[int, int] | None = None,
+        render_size: tuple[int, int] | None = None,
+        renders: tuple[str, ...] = ("here", "tomtom"),
+    ) -> None:
+        self.history = history
+        self.camera_size = tuple(camera_size) if camera_size else None
+        self.render_size = tuple(render_size) if render_size else None
+        self.renders = renders
+        steer, speed = normalisation["steering_deg"], normalisation["speed_kmh"]
+        self.mean = torch.tensor([steer["mean"], speed["mean"]])
+        self.std = torch.tensor([steer["std"], speed["std"]])
+
+    def __call__(self, sample: Mapping[str, Any]) -> dict[str, Any]:
+        k_range = range(self.history)
+        out: dict[str, Any] = {
+            "camera": torch.stack(
+                [_image(sample[f"cam.{k}.jpg"], self.camera_size) for k in k_range]
+            )
+        }
+        for render in self.renders:
+            if f"{render}.0.png" in sample:
+                out[render] = torch.stack(
+                    [_image(sample[f"{render}.{k}.png"], self.render_size) for k in k_range]
+                )
+        out["features"] = torch.from_numpy(np.load(io.BytesIO(sample["feat.npy"])))
+        target = torch.from_numpy(np.load(io.BytesIO(sample["target.npy"])))
+        out["target_raw"] = target
+        out["target"] = (target - self.mean) / self.std
+        meta = sample["meta.json"]
+        out["meta"] = json.loads(meta.decode() if isinstance(meta, bytes) else meta)
+        return out
+
+
+def collate(samples: list[dict[str, Any]]) -> dict[str, Any]:
+    tensors = [k for k in samples[0] if k != "meta" and not k.startswith("__")]
+    batch = {k: torch.stack([s[k] for s in samples]) for k in tensors}
+    batch["meta"] = [s["meta"] for s in samples]
+    return batch
+
+
+class RawSamples(Dataset):
+    """The same samples read straight from the Drive360 layout (JPEG folders + CSV)."""
+
+    def __init__(self, assembler: Any, positions: np.ndarray, decoder: SampleDecoder) -> None:
+        self.assembler = assembler
+        self.positions = positions
+        self.decoder = decoder
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        return self.decoder(self.assembler.assemble(int(self.positions[i])))
+
+
+class ShardDataModule(L.LightningDataModule):
+    """Train/val/test loaders over a ``shards`` stage output folder."""
+
+    def __init__(
+        self,
+        shards_dir: str,
+        batch_size: int = 8,
+        num_workers: int = 0,
+        shuffle_buffer: int = 1000,
+        train_batches_per_epoch: int | None = None,
+        camera_size: tuple[int, int] | None = None,
+        render_size: tuple[int, int] | None = None,
+        renders: tuple[str, ...] = ("here", "tomtom"),
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        self.shards_dir = Path(shards_dir)
+        self.batch_size = batch_size
+        self.num_workers = num_workers
+        self.shuffle_buffer = shuffle_buffer
+        self.train_batches_per_epoch = train_batches_per_epoch
+        self.seed = seed
+        stats_path = self.shards_dir / "stats.json"
+        if not stats_path.is_file():
+            raise FileNotFoundError(f"{stats_path} not found: run the shards stage first")
+        self.stats = json.loads(stats_path.read_text())
+        self.normalisation = self.stats["normalisation"]
+        self.history = int(self.stats["spec"]["history"])
+        self.feature_dim = len(self.stats["features"]["names"])
+        self.decoder = SampleDecoder(
+            self.normalisation, self.history, camera_size, render_size, tuple(renders)
+        )
+        self.skips = SkipCounter()
+
+    def _urls(self, split: str) -> list[str]:
+        return [str(self.shards_dir / split / name) for name in self.stats["shards"][split]]
+
+    def _loader(self, split: str, train: bool) -> wds.WebLoader:
+        urls = self._urls(split)
+        if not urls:
+            raise ValueError(f"no {split} shards in {self.shards_dir}")
+        if train:
+            # Resampled shards: every rank and worker draws its own seeded shard stream
+            # (the worker seed mixes in rank and worker id), so DDP needs no even split.
+            stages = [
+                wds.ResampledShards(urls, seed=self.seed, deterministic=True),
+                wds.tarfile_to_samples(handler=self.skips),
+                wds.shuffle(self.shuffle_buffer, seed=self.seed),
+            ]
+        else:  # every sample exactly once: shards split across ranks, then workers
+            stages = [
+                wds.SimpleShardList(urls),
+                wds.split_by_node,
+                wds.split_by_worker,
+                wds.tarfile_to_samples(handler=self.skips),
+            ]
+        pipeline = wds.DataPipeline(
+            *stages,
+            wds.map(self.decoder, handler=self.skips),
+            wds.batched(self.batch_size, collation_fn=collate, partial=not train),
+        )
+        loader = wds.WebLoader(pipeline, batch_size=None, num_workers=self.num_workers)
+        if train:
+            world = self.trainer.world_size if self.trainer is not None else 1
+            per_epoch = self.train_batches_per_epoch or max(
+                1, self.stats["samples"]["train"] // (self.batch_size * world)
+            )
+            loader = loader.with_epoch(per_epoch)
+        return loader
+
+    def train_dataloader(self) -> Iterator:
+        return self._loader("train", train=True)
+
+    def val_dataloader(self) -> Iterator:
+        return self._loader("val", train=False)
+
+    def test_dataloader(self) -> Iterator:
+        return self._loader("test", train=False)

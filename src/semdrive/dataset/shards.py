@@ -1,0 +1,172 @@
+"""The ``shards`` stage: annotated recordings -> WebDataset tar shards, split by route.
+
+Layout under ``out_dir``::
+
+    train/shard-000000.tar ...   val/...   test/...
+    stats.json    normalisation statistics (training split only), sample counts
+                  per split and subset, skip counts, the sample spec
+
+Shards are reproducible byte for byte (fixed tar metadata, a seeded order) and
+appear atomically: the whole output is built in a temporary folder that
+replaces ``out_dir`` only when complete, so an interrupted stage leaves no
+half-written output.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import webdataset as wds
+
+from semdrive.dataset.encoding import feature_layout
+from semdrive.dataset.samples import (
+    IndexReport,
+    SampleAssembler,
+    SampleSpec,
+    sample_index,
+    subset_membership,
+)
+from semdrive.io import atomic_dir, write_json
+
+log = logging.getLogger(__name__)
+SPLITS = ("train", "val", "test")
+
+
+@dataclass(frozen=True)
+class SplitSpec:
+    """Which routes form the evaluation splits; every other route trains."""
+
+    val: tuple[str, ...]
+    test: tuple[str, ...]
+
+    def of(self, route: str) -> str:
+        if route in self.test:
+            return "test"
+        if route in self.val:
+            return "val"
+        return "train"
+
+
+def select_training_rows(
+    membership: pd.DataFrame, positions: np.ndarray, keep_share: Mapping[str, float], seed: int
+) -> np.ndarray:
+    """Training-set selection by map annotation (the paper's section V).
+
+    ``keep_share`` maps a subset name (or ``other`` for rows in none of them)
+    to the share of its samples kept, e.g. ``{other: 0.5}`` halves plain
+    straight-road driving and evens the mix with curves, lights and crossings.
+    A sample in several subsets uses the largest share among them.
+    """
+    if not keep_share:
+        return positions
+    rng = np.random.default_rng(seed)
+    named = [s for s in keep_share if s != "other"]
+    share = np.zeros(len(positions))
+    in_any = np.zeros(len(positions), dtype=bool)
+    for name in named:
+        member = membership[name].to_numpy()[positions]
+        share = np.where(member, np.maximum(share, keep_share[name]), share)
+        in_any |= member
+    share = np.where(in_any, share, keep_share.get("other", 1.0))
+    return positions[rng.random(len(positions)) < share]
+
+
+def _write_split(
+    samples: list[tuple[SampleAssembler, int]], folder: Path, per_shard: int
+) -> list[str]:
+    folder.mkdir(parents=True, exist_ok=True)
+    names = []
+    for start in range(0, len(samples), per_shard):
+        name = f"shard-{start // per_shard:06d}.tar"
+        with wds.TarWriter(
+            str(folder / name), encoder=False, mtime=0.0, user="semdrive", group="semdrive"
+        ) as writer:
+            for assembler, t in samples[start : start + per_shard]:
+                writer.write(assembler.assemble(t))
+        names.append(name)
+    return names
+
+
+def write_shards(
+    tables: Sequence[pd.DataFrame],
+    out_dir: Path | str,
+    *,
+    recordings_root: Path | str,
+    renders_root: Path | str | None,
+    spec: SampleSpec,
+    splits: SplitSpec,
+    subsets: Mapping[str, str],
+    training_selection: Mapping[str, float] | None = None,
+    samples_per_shard: int = 1000,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Write shards for annotated route tables (one table per route); return the stats."""
+    started = time.perf_counter()
+    per_split: dict[str, list[tuple[SampleAssembler, int]]] = {s: [] for s in SPLITS}
+    routes_of: dict[str, list[str]] = {s: [] for s in SPLITS}
+    counts: dict[str, dict[str, int]] = {s: {} for s in SPLITS}
+    report = IndexReport()
+    for table in tables:
+        table = table.sort_values(["chapter", "frame"], kind="stable").reset_index(drop=True)
+        route = str(table["route"].iloc[0])
+        split = splits.of(route)
+        positions = sample_index(table, spec, report)
+        assembler = SampleAssembler(table, spec, recordings_root, renders_root, subsets)
+        if split == "train" and training_selection:
+            positions = select_training_rows(
+                assembler.membership, positions, training_selection, seed
+            )
+        per_split[split].extend((assembler, int(t)) for t in positions)
+        routes_of[split].append(route)
+        for name in assembler.membership:
+            member = int(assembler.membership[name].to_numpy()[positions].sum())
+            counts[split][name] = counts[split].get(name, 0) + member
+    overlap = set(routes_of["train"]) & (set(routes_of["val"]) | set(routes_of["test"]))
+    assert not overlap, f"routes in two splits: {overlap}"
+
+    if not per_split["train"]:
+        raise ValueError("the training split has no samples: check the split and the data")
+    train_targets = np.stack([a.target(t) for a, t in per_split["train"]])
+    rng = np.random.default_rng(seed)
+    shard_lists = {}
+    with atomic_dir(out_dir) as tmp:
+        for split in SPLITS:
+            items = per_split[split]
+            if split == "train":  # a fixed, seeded order: neighbouring frames spread over shards
+                items = [items[i] for i in rng.permutation(len(items))]
+            shard_lists[split] = _write_split(items, tmp / split, samples_per_shard)
+        names, groups = feature_layout()
+        stats = {
+            "spec": asdict(spec),
+            "seed": seed,
+            "splits": {s: sorted(routes_of[s]) for s in SPLITS},
+            "samples": {s: len(per_split[s]) for s in SPLITS},
+            "subset_samples": counts,
+            "shards": shard_lists,
+            "skipped": dict(report.skipped),
+            "normalisation": {
+                "steering_deg": {
+                    "mean": float(train_targets[:, 0, 0].mean()),
+                    "std": float(train_targets[:, 0, 0].std() + 1e-6),
+                },
+                "speed_kmh": {
+                    "mean": float(train_targets[:, 0, 1].mean()),
+                    "std": float(train_targets[:, 0, 1].std() + 1e-6),
+                },
+            },
+            "features": {"names": list(names), "groups": groups.tolist()},
+            "write_s": round(time.perf_counter() - started, 2),
+        }
+        write_json(stats, tmp / "stats.json")
+    log.info("shards: %s; %s", stats["samples"], report.summary())
+    return stats
+
+
+__all__ = ["SplitSpec", "select_training_rows", "subset_membership", "write_shards"]
