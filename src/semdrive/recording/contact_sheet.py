@@ -46,6 +46,13 @@ def _pick_frames(table: pd.DataFrame, rows: int, seed: int) -> list[tuple[str, p
     return picked[:rows]
 
 
+def _light_note(row: pd.Series) -> str:
+    distance = row.distance_to_traffic_light_m
+    if pd.isna(distance):
+        return "no traffic light within 250 m"
+    return f"light {row.traffic_light_state} in {distance:.0f} m"
+
+
 def make_contact_sheet(
     recordings_root: Path | str, out_png: Path | str, *, rows: int = 8, seed: int = 0
 ) -> Path:
@@ -68,7 +75,7 @@ def make_contact_sheet(
             f"{row.route} ch{row.chapter} #{row.frame}",
             f"speed {row.canSpeed:.0f} km/h, limit {row.speed_limit_kmh:.0f}",
             f"steering {row.canSteering:+.0f} deg",
-            f"light {row.traffic_light_state or '-'} {row.distance_to_traffic_light_m:.0f} m",
+            _light_note(row),
         ]
         for k, note in enumerate(notes):
             cv2.putText(

@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import pickle
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,9 +22,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from semdrive.io import atomic_path, write_json
+from semdrive.io import atomic_path, write_csv, write_json
 from semdrive.recording.writer import RouteWriter
-from semdrive.sensors.camera import CameraRenderer
+from semdrive.sensors.camera import CameraRenderer, sample_photometric
 from semdrive.sensors.can import CanConfig, can_speed_kmh, steering_wheel_angle_deg
 from semdrive.sensors.gps import GpsConfig, simulate_gps
 from semdrive.sensors.scene import StaticScene
@@ -35,8 +36,9 @@ from semdrive.world.ground_truth import (
     read_point_features,
 )
 from semdrive.world.osm_sources import MapSource, prepare_map
+from semdrive.world.probes import free_flow_table
 from semdrive.world.state import WorldFrame
-from semdrive.world.traffic import count_red_light_crossings, simulate_route
+from semdrive.world.traffic import count_red_light_crossings, edge_data_path, simulate_route
 
 log = logging.getLogger(__name__)
 
@@ -50,18 +52,6 @@ class RouteJob:
     scene_path: Path
     recordings_root: Path
     maps_root: Path
-
-
-def _photometric(rng: np.random.Generator, jitter: float) -> dict[str, float]:
-    """One chapter's lighting and camera response (a chapter is one stretch of a drive)."""
-    return {
-        "brightness": float(1.0 + rng.uniform(-jitter, jitter)),
-        "contrast": float(1.0 + rng.uniform(-jitter, jitter)),
-        "colour_r": float(1.0 + rng.uniform(-jitter, jitter) / 2),
-        "colour_g": float(1.0 + rng.uniform(-jitter, jitter) / 2),
-        "colour_b": float(1.0 + rng.uniform(-jitter, jitter) / 2),
-        "noise_std": float(rng.uniform(1.0, 4.0)),
-    }
 
 
 def _frames_to_table(frames: list[WorldFrame]) -> pd.DataFrame:
@@ -139,15 +129,15 @@ def simulate_one_route(job: RouteJob) -> dict[str, Any]:
 
     with job.scene_path.open("rb") as handle:
         scene: StaticScene = pickle.load(handle)
-    camera_cfg = dict(sensors["camera"])
-    jpeg_quality = int(camera_cfg.pop("jpeg_quality"))
-    jitter = float(camera_cfg.pop("photometric_jitter"))
-    renderer = CameraRenderer(scene, **camera_cfg)
+    camera_cfg = sensors["camera"]
+    renderer = CameraRenderer.from_config(scene, camera_cfg)
     chapters = sorted(table.chapter.unique())
-    lighting = {int(c): _photometric(light_rng, jitter) for c in chapters}
+    jitter = float(camera_cfg["photometric_jitter"])
+    lighting = {int(c): sample_photometric(light_rng, jitter) for c in chapters}
 
     render_s = 0.0
     cameras, labels = [], []
+    jpeg_quality = int(camera_cfg["jpeg_quality"])
     with RouteWriter(job.recordings_root, route["name"], jpeg_quality=jpeg_quality) as writer:
         for i, frame in enumerate(frames):
             t0 = time.perf_counter()
@@ -172,7 +162,7 @@ def simulate_one_route(job: RouteJob) -> dict[str, Any]:
         info = {
             "route": route["name"],
             "map": route["map"],
-            "map_file": str(Path("..") / map_file.relative_to(job.maps_root.parent)),
+            "map_file": f"../{job.maps_root.name}/{map_file.name}",
             "duration_s": float(table.time.iloc[-1] - table.time.iloc[0] + 0.1),
             "frames": len(table),
             "chapters": {
@@ -194,6 +184,15 @@ def simulate_one_route(job: RouteJob) -> dict[str, Any]:
         "render_s": render_s,
         "total_s": finished - started,
     }
+
+
+def _publish_map(osm_path: Path, maps_root: Path) -> Path:
+    """Copy a map's OSM file to ``maps/``: the file the matching stage and users read."""
+    target = maps_root / osm_path.name
+    if not target.exists() or target.read_bytes() != osm_path.read_bytes():
+        with atomic_path(target) as tmp:
+            shutil.copyfile(osm_path, tmp)
+    return target
 
 
 def _scene_file(source: MapSource, world_dir: Path, seed: int) -> Path:
@@ -220,7 +219,8 @@ def simulate_world(world: dict[str, Any], out_dir: Path | str, workers: int = 2)
     for name, spec in world["maps"].items():
         if name not in used_maps:
             continue
-        sources[name] = prepare_map(name, spec, world_dir, maps_dir=maps_root)
+        sources[name] = prepare_map(name, spec, world_dir)
+        _publish_map(sources[name].osm_path, maps_root)
         scenes[name] = _scene_file(sources[name], world_dir, int(world["seed"]))
     unknown = used_maps - set(sources)
     if unknown:
@@ -238,6 +238,9 @@ def simulate_world(world: dict[str, Any], out_dir: Path | str, workers: int = 2)
         with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
             results = list(pool.imap_unordered(simulate_one_route, jobs))
     results.sort(key=lambda r: r["route"])
+    for name, source in sources.items():
+        runs = [edge_data_path(source, r["name"]) for r in world["routes"] if r["map"] == name]
+        write_csv(free_flow_table(runs), maps_root / f"{name}.freeflow.csv")
     finished = time.perf_counter()
     summary = {
         "world": world["name"],

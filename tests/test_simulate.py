@@ -1,0 +1,59 @@
+"""The simulate stage end to end on the tiny world: layout, sensors, ground truth, determinism."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from semdrive.config import load_config, to_dict
+from semdrive.recording.reader import read_recordings, route_info
+from semdrive.world.plausibility import plausibility_report
+
+
+def test_tiny_world_writes_drive360_recordings(tiny_world: Path) -> None:
+    table, report = read_recordings(tiny_world / "recordings", image_check="decode")
+    assert report.malformed_rows == report.missing_images == report.corrupt_images == 0
+    assert sorted(table.route.unique()) == ["countryside_00", "helsinki_00"]
+    assert len(table) == 800 and table.chapter.nunique() == 2
+    assert np.allclose(np.diff(table[table.route == "helsinki_00"].time), 0.1)
+    labels = cv2.imread(str(tiny_world / "recordings" / table.cameraFrontLabel.iloc[0]), -1)
+    assert labels.shape == (90, 160) and set(np.unique(labels)) <= set(range(19))
+    info = route_info(tiny_world / "recordings" / "helsinki_00")
+    assert (tiny_world / "recordings" / info["map_file"]).is_file()  # relative to the root
+    assert len(set(info["chapters"].values())) == 2  # a driver profile per chapter
+    for free_flow in (tiny_world / "maps").glob("*.freeflow.csv"):
+        assert free_flow.read_text().count("\n") > 5
+
+
+def test_tiny_world_is_plausible(tiny_world: Path) -> None:
+    report = plausibility_report(tiny_world)
+    assert report["red_light_crossings"] == 0
+    assert report["hours"] == pytest.approx(80 / 3600, rel=0.02)
+    assert 2.0 < report["gps_error_m_at_fix"]["p50"] < 8.0
+    for limit, speeds in report["speed_kmh_by_limit"].items():
+        assert speeds["share_over_limit_10pct"] < 0.05, limit
+    json.dumps(report)
+
+
+def _digest(folder: Path) -> str:
+    digest = hashlib.sha256()
+    for path in sorted(folder.rglob("*")):
+        if path.is_file() and path.name != "route.json":
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def test_simulation_is_deterministic_for_a_seed(tmp_path: Path) -> None:
+    from semdrive.world.simulate import simulate_world
+
+    route = "[{name:countryside_00,map:countryside,duration_s:6,chapter_s:3}]"
+    world = to_dict(load_config("simulate", ["world=tiny", f"world.routes={route}"]).world)
+    simulate_world(world, tmp_path / "a", workers=1)
+    simulate_world(world, tmp_path / "b", workers=1)
+    a, b = (tmp_path / x / "recordings" / "countryside_00" for x in "ab")
+    assert _digest(a) == _digest(b)
