@@ -17,3 +17,22 @@ stages:
     metrics:
       - data/${world}/simulate_summary.json:
           cache: false
+  matching:
+    cmd: semdrive matching data_dir=data/${world}
+    deps:
+      - conf/matching.yaml
+      - src/semdrive/maps
+      - data/${world}/recordings
+      - data/${world}/maps
+    outs:
+      - data/${world}/matched
+  features:
+    cmd: semdrive features data_dir=data/${world}
+    deps:
+      - conf/features.yaml
+      - src/semdrive/maps
+      - data/${world}/recordings
+      - data/${world}/maps
+      - data/${world}/matched
+    outs:
+      - data/${world}/annotated

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -16,5 +17,10 @@ def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     out_dir = tmp_path_factory.mktemp("tiny")
     cfg = load_config("simulate", ["world=tiny"])
-    simulate_world(to_dict(cfg.world), out_dir, workers=2)
+    cwd = os.getcwd()
+    os.chdir(out_dir.parent)  # a relative out_dir, as `dvc repro` passes it
+    try:
+        simulate_world(to_dict(cfg.world), Path(out_dir.name), workers=2)
+    finally:
+        os.chdir(cwd)
     return out_dir

@@ -11,12 +11,14 @@ import json
 import logging
 import sys
 from collections.abc import Sequence
+from pathlib import Path
+
+from semdrive.config import load_config, to_dict
 
 log = logging.getLogger("semdrive")
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from semdrive.config import load_config, to_dict
     from semdrive.world.simulate import simulate_world
 
     cfg = load_config("simulate", args.overrides)
@@ -31,6 +33,43 @@ def _world_report(args: argparse.Namespace) -> int:
     report = plausibility_report(args.out_dir)
     print(json.dumps(report, indent=2))
     return 0 if report["red_light_crossings"] == 0 else 1
+
+
+def _matching(args: argparse.Namespace) -> int:
+    from semdrive.maps.matching import MatcherConfig
+    from semdrive.maps.stages import match_recordings
+
+    cfg = to_dict(load_config("matching", args.overrides))
+    data = Path(cfg["data_dir"])
+    summary = match_recordings(
+        data / "recordings", data / "matched", MatcherConfig(**cfg["matcher"])
+    )
+    print(json.dumps({"fixes": summary["fixes"], "routes": len(summary["routes"])}))
+    return 0
+
+
+def _features(args: argparse.Namespace) -> int:
+    from semdrive.maps.stages import annotate_recordings
+
+    cfg = to_dict(load_config("features", args.overrides))
+    data = Path(cfg["data_dir"])
+    free_flow = {p.name.removesuffix(".freeflow.csv"): p for p in data.glob("maps/*.freeflow.csv")}
+    summary = annotate_recordings(
+        data / "recordings",
+        data / "matched",
+        data / "annotated",
+        render_size_px=int(cfg["render_size_px"]),
+        free_flow_by_map=free_flow,
+    )
+    print(json.dumps({"rows": summary["rows"], "routes": len(summary["routes"])}))
+    return 0
+
+
+def _annotate(args: argparse.Namespace) -> int:
+    from semdrive.maps.annotate import annotate_csv
+
+    annotate_csv(args.map, args.gps, args.out, args.renders)
+    return 0
 
 
 def _match(args: argparse.Namespace) -> int:
@@ -54,6 +93,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     report.add_argument("out_dir", help="the simulate stage's out_dir, e.g. data/embedded")
     report.set_defaults(run=_world_report)
+
+    for name, run, text in (
+        ("matching", _matching, "stage: map-match every recorded route (conf/matching.yaml)"),
+        ("features", _features, "stage: here* features and renders (conf/features.yaml)"),
+    ):
+        stage = sub.add_parser(name, help=text)
+        stage.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. data_dir=data/tiny")
+        stage.set_defaults(run=run)
+
+    annotate = sub.add_parser("annotate", help="map-match a trace and add the here* features")
+    annotate.add_argument("--map", required=True, help="OSM map (.osm.pbf or .osm)")
+    annotate.add_argument("--gps", required=True, help="trace CSV (time, lat, lon) or a folder")
+    annotate.add_argument("--out", required=True, help="annotated CSV, or a folder for a folder")
+    annotate.add_argument("--renders", default=None, help="folder for HERE/TomTom-like renders")
+    annotate.set_defaults(run=_annotate)
 
     match = sub.add_parser("match", help="HMM map matching of GPS traces to OSM roads")
     match.add_argument("--map", required=True, help="OSM map (.osm.pbf or .osm)")
