@@ -36,3 +36,13 @@ stages:
       - data/${world}/matched
     outs:
       - data/${world}/annotated
+  shards:
+    cmd: semdrive shards data_dir=data/${world}
+    deps:
+      - conf/shards.yaml
+      - conf/subsets
+      - src/semdrive/dataset
+      - data/${world}/recordings
+      - data/${world}/annotated
+    outs:
+      - data/${world}/shards

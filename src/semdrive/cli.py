@@ -65,6 +65,14 @@ def _features(args: argparse.Namespace) -> int:
     return 0
 
 
+def _shards(args: argparse.Namespace) -> int:
+    from semdrive.dataset.shards import shards_stage
+
+    stats = shards_stage(to_dict(load_config("shards", args.overrides)))
+    print(json.dumps({"samples": stats["samples"], "subset_samples": stats["subset_samples"]}))
+    return 0
+
+
 def _annotate(args: argparse.Namespace) -> int:
     from semdrive.maps.annotate import annotate_csv
 
@@ -97,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name, run, text in (
         ("matching", _matching, "stage: map-match every recorded route (conf/matching.yaml)"),
         ("features", _features, "stage: here* features and renders (conf/features.yaml)"),
+        ("shards", _shards, "stage: WebDataset shards of sequence samples (conf/shards.yaml)"),
     ):
         stage = sub.add_parser(name, help=text)
         stage.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. data_dir=data/tiny")

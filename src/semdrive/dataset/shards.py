@@ -34,6 +34,8 @@ from semdrive.dataset.samples import (
     subset_membership,
 )
 from semdrive.io import atomic_dir, write_json
+from semdrive.recording.reader import list_routes, read_embedded_route
+from semdrive.recording.schema import ANNOTATED_FILE
 
 log = logging.getLogger(__name__)
 SPLITS = ("train", "val", "test")
@@ -41,16 +43,17 @@ SPLITS = ("train", "val", "test")
 
 @dataclass(frozen=True)
 class SplitSpec:
-    """Which routes form the evaluation splits; every other route trains."""
+    """Which routes (``"route"``) or chapters (``"route:chapter"``) form the evaluation
+    splits; everything else trains. Never frames: neighbouring frames are near-copies."""
 
-    val: tuple[str, ...]
-    test: tuple[str, ...]
+    val: tuple[str, ...] = ()
+    test: tuple[str, ...] = ()
 
-    def of(self, route: str) -> str:
-        if route in self.test:
-            return "test"
-        if route in self.val:
-            return "val"
+    def of(self, route: str, chapter: int) -> str:
+        for split in ("test", "val"):
+            names = getattr(self, split)
+            if route in names or f"{route}:{chapter}" in names:
+                return split
         return "train"
 
 
@@ -113,10 +116,16 @@ def write_shards(
     routes_of: dict[str, list[str]] = {s: [] for s in SPLITS}
     counts: dict[str, dict[str, int]] = {s: {} for s in SPLITS}
     report = IndexReport()
+    parts = []
     for table in tables:
+        route = str(table["route"].iloc[0])
+        split_of_row = np.array([splits.of(route, int(c)) for c in table["chapter"]])
+        for split in SPLITS:
+            if (split_of_row == split).any():
+                parts.append((split, table[split_of_row == split]))
+    for split, table in parts:
         table = table.sort_values(["chapter", "frame"], kind="stable").reset_index(drop=True)
         route = str(table["route"].iloc[0])
-        split = splits.of(route)
         positions = sample_index(table, spec, report)
         assembler = SampleAssembler(table, spec, recordings_root, renders_root, subsets)
         if split == "train" and training_selection:
@@ -128,8 +137,6 @@ def write_shards(
         for name in assembler.membership:
             member = int(assembler.membership[name].to_numpy()[positions].sum())
             counts[split][name] = counts[split].get(name, 0) + member
-    overlap = set(routes_of["train"]) & (set(routes_of["val"]) | set(routes_of["test"]))
-    assert not overlap, f"routes in two splits: {overlap}"
 
     if not per_split["train"]:
         raise ValueError("the training split has no samples: check the split and the data")
@@ -146,7 +153,8 @@ def write_shards(
         stats = {
             "spec": asdict(spec),
             "seed": seed,
-            "splits": {s: sorted(routes_of[s]) for s in SPLITS},
+            "splits": {s: sorted(set(routes_of[s])) for s in SPLITS},
+            "split_spec": asdict(splits),
             "samples": {s: len(per_split[s]) for s in SPLITS},
             "subset_samples": counts,
             "shards": shard_lists,
@@ -169,4 +177,29 @@ def write_shards(
     return stats
 
 
-__all__ = ["SplitSpec", "select_training_rows", "subset_membership", "write_shards"]
+def shards_stage(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """The DVC stage: read every annotated route of ``data_dir`` and write its shards."""
+    data = Path(cfg["data_dir"])
+    recordings, annotated = data / "recordings", data / "annotated"
+    tables = []
+    for route_dir in list_routes(recordings):
+        table, _ = read_embedded_route(
+            annotated / route_dir.name, csv_name=ANNOTATED_FILE, images_root=recordings
+        )
+        tables.append(table)
+    splits = cfg["splits"]
+    return write_shards(
+        tables,
+        data / "shards",
+        recordings_root=recordings,
+        renders_root=annotated,
+        spec=SampleSpec(int(cfg["history"]), int(cfg["stride"]), tuple(cfg["renders"])),
+        splits=SplitSpec(tuple(splits.get("val") or ()), tuple(splits.get("test") or ())),
+        subsets=dict(cfg["subsets"]),
+        training_selection=dict(cfg.get("training_selection") or {}),
+        samples_per_shard=int(cfg["samples_per_shard"]),
+        seed=int(cfg["seed"]),
+    )
+
+
+__all__ = ["SplitSpec", "select_training_rows", "shards_stage", "subset_membership", "write_shards"]

@@ -31,6 +31,7 @@ from semdrive.maps.render import RenderConfig
 from semdrive.maps.roadmap import RoadMap
 from semdrive.maps.route import RouteTrack
 from semdrive.recording.reader import list_routes, read_embedded_route, route_info
+from semdrive.recording.schema import ANNOTATED_FILE
 
 log = logging.getLogger(__name__)
 STANDING_KMH = 2.0  # CAN speed below which the matcher may merge fixes of a standing car
@@ -160,7 +161,7 @@ def annotate_recordings(
                 road_map, table, track, tmp, name, free_flow, config=config
             )
             elapsed = time.perf_counter() - started
-            write_csv(to_csv_frame(annotated), tmp / name / "annotated.csv")
+            write_csv(to_csv_frame(annotated), tmp / name / ANNOTATED_FILE)
             routes.append(
                 {
                     "route": name,

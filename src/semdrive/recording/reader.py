@@ -129,6 +129,25 @@ def _to_float(frame: pd.DataFrame, column: str, report: ReadReport, *, required:
     frame[column] = values.astype(float)
 
 
+def _parse_typed(
+    frame: pd.DataFrame, required: tuple[str, ...], report: ReadReport
+) -> pd.DataFrame:
+    """Parse the numeric and list columns both readers share; drop (and count) malformed rows."""
+    for column in required:
+        _to_float(frame, column, report, required=True)
+    numeric = (*CAN_COLUMNS, *GPS_COLUMNS, "gpsAltitude", *HERE_COLUMNS)
+    for column in numeric:
+        if column in frame and column not in LIST_COLUMNS:
+            _to_float(frame, column, report, required=False)
+    frame = _drop_malformed(frame, report)
+    for column in LIST_COLUMNS:
+        if column in frame:
+            frame[column] = _parse_lists(frame[column], report)
+    frame["chapter"] = frame["chapter"].astype(np.int64)
+    frame["frame"] = frame["frame"].astype(np.int64)
+    return frame
+
+
 def _drop_malformed(frame: pd.DataFrame, report: ReadReport) -> pd.DataFrame:
     bad = frame["_malformed"]
     report.malformed_rows += int(bad.sum())
@@ -199,19 +218,7 @@ def read_drive360_csv(
     frame[CAMERA_FRONT] = camera
     frame["route"] = camera.str.split("/", n=1).str[0]
     frame["frame"] = pd.to_numeric(frame_no, errors="coerce")
-    _to_float(frame, "chapter", report, required=True)
-    for column in (*CAN_COLUMNS, *GPS_COLUMNS, "gpsAltitude"):
-        if column in frame:
-            _to_float(frame, column, report, required=False)
-    for column in HERE_COLUMNS:
-        if column in frame and column not in LIST_COLUMNS:
-            _to_float(frame, column, report, required=False)
-    frame = _drop_malformed(frame, report)
-    for column in LIST_COLUMNS:
-        if column in frame:
-            frame[column] = _parse_lists(frame[column], report)
-    frame["chapter"] = frame["chapter"].astype(np.int64)
-    frame["frame"] = frame["frame"].astype(np.int64)
+    frame = _parse_typed(frame, ("chapter",), report)
     frame = frame.sort_values(["route", "chapter", "frame"], kind="stable").reset_index(drop=True)
     frame["time"] = frame["frame"] / FRAME_RATE_HZ
     if speed_unit == "mps":
@@ -241,31 +248,28 @@ def read_embedded_route(
     *,
     image_check: ImageCheck = "exists",
     with_ground_truth: bool = False,
+    csv_name: str = RECORDING_FILE,
+    images_root: Path | str | None = None,
 ) -> tuple[pd.DataFrame, ReadReport]:
-    """Read one embedded route (time-aligned, speed in km/h: nothing to undo)."""
+    """Read one embedded route (time-aligned, speed in km/h: nothing to undo).
+
+    ``csv_name`` reads a later stage's table of the same route instead (the
+    ``features`` stage's ``annotated.csv``); camera paths are then relative to
+    ``images_root`` (default: the folder above ``route_dir``).
+    """
     route_dir = Path(route_dir)
-    path = route_dir / RECORDING_FILE
+    path = route_dir / csv_name
     report = ReadReport(source=str(path))
     frame = _read_rows(path, report)
     if frame.empty:
         raise ValueError(f"{path}: no data rows")
     frame["_malformed"] = False
-    for column in ("time", "chapter", "frame"):
-        _to_float(frame, column, report, required=True)
-    for column in (*CAN_COLUMNS, *GPS_COLUMNS):
-        _to_float(frame, column, report, required=False)
-    for column in HERE_COLUMNS:
-        if column in frame and column not in LIST_COLUMNS:
-            _to_float(frame, column, report, required=False)
-    frame = _drop_malformed(frame, report)
-    for column in LIST_COLUMNS:
-        if column in frame:
-            frame[column] = _parse_lists(frame[column], report)
-    frame["chapter"] = frame["chapter"].astype(np.int64)
-    frame["frame"] = frame["frame"].astype(np.int64)
+    frame = _parse_typed(frame, ("time", "chapter", "frame"), report)
+    frame = frame.drop(columns=[c for c in ("route", "image_ok") if c in frame])
     frame.insert(0, "route", route_dir.name)
     frame[CAMERA_FRONT] = frame[CAMERA_FRONT].astype(str)
-    frame["image_ok"] = _check_images(frame, route_dir.parent, image_check, report)
+    root = Path(images_root) if images_root is not None else route_dir.parent
+    frame["image_ok"] = _check_images(frame, root, image_check, report)
     if with_ground_truth:
         truth = pd.read_csv(route_dir / GROUND_TRUTH_FILE)
         frame = frame.merge(

@@ -75,3 +75,4 @@ GROUND_TRUTH_COLUMNS = (
 RECORDING_FILE = "recording.csv"
 GROUND_TRUTH_FILE = "ground_truth.csv"
 ROUTE_INFO_FILE = "route.json"
+ANNOTATED_FILE = "annotated.csv"  # the features stage's table per route

@@ -521,7 +521,7 @@ def _write_vtypes(
     lines = ["<additional>"]
     if edge_data is not None:
         lines.append(
-            f'    <edgeData id="probe" file={quoteattr(str(edge_data))} period="60"'
+            f'    <edgeData id="probe" file={quoteattr(str(edge_data.resolve()))} period="60"'
             ' excludeEmpty="true"/>'
         )
     for kind, vclass in VEHICLE_CLASSES.items():
