@@ -8,7 +8,9 @@ stages:
       - conf/world/${world}.yaml
       - src/semdrive/world
       - src/semdrive/sensors
-      - src/semdrive/recording
+      - src/semdrive/recording/writer.py
+      - src/semdrive/recording/schema.py
+      - src/semdrive/io.py
     outs:
       - data/${world}/maps
       - data/${world}/world:
