@@ -20,12 +20,26 @@ point a node, with ``obs_noise`` = max(4.07 m, the noise) and non-emitting state
 traces (without them it loses a third of them).
 
 The trace source is pluggable: :func:`score` takes (:class:`Trace`, :class:`Truth`) pairs of plain
-arrays (noisy fixes' time/lat/lon; a dense truth of time/lat/lon/OSM way id), so the embedded
-world's ground truth can be scored the same way::
+arrays (noisy fixes' time/lat/lon; a dense truth of time/lat/lon/OSM way id, -1 = unknown).
+
+``--embedded DATA_DIR`` scores instead on the embedded world's recordings
+(``DATA_DIR/recordings/<route>/``, read with ``read_embedded_route``; about 4 minutes): the fixes
+are the rows where a new 1 Hz fix arrives, the truth is every 10 Hz row's true position and OSM way
+(unknown on SUMO junction-internal edges: the on-route window then takes the nearest known ways
+before and after, the exact-way share skips those fixes and says how many). Side by side, on each
+route's own map: semdrive (``stationary`` = CAN speed < 2 km/h at the fixes, as the matching
+stage), leuvenmapmatching, and Valhalla Meili (``bench/meili.py``; the countryside ``.osm`` is
+converted to PBF with osmium into ``data/cache/meili_maps/``). Variants: the recorded 1 Hz fixes,
+every 5th of them, and the recorded fixes plus seeded Gaussian noise that brings them to ~10 m
+per axis (``--noise-seeds N`` pools N draws; one draw's result moves by a few points). Rows per
+map and over all routes; Meili's speed is per CPU second of its valhalla_service. Setup (map
+load, UBODT, InMemMap, tiles) is timed apart. A diagnostic column, on/near, also accepts a matched
+way that passes within NEAR_M of the true position (the junction-truth ambiguity)::
 
     python bench/match_speed.py                          # default
     python bench/match_speed.py --drives 60 --legs 6     # bigger
     python bench/match_speed.py --no-leuven --stop-share 0
+    python bench/match_speed.py --embedded data/embedded --runs 9 --baseline-runs 3 --noise-seeds 5
 """
 
 from __future__ import annotations
@@ -37,7 +51,8 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
@@ -46,6 +61,7 @@ from semdrive.maps.matching import MapMatcher, MatcherConfig
 from semdrive.maps.roadmap import RoadMap
 
 WINDOW_S = 3.0  # a fix counts as on route if its way was driven within +-WINDOW_S of its time
+NEAR_M = 3.5  # diagnostic "on/near": or the matched way passes this close to the true position
 
 
 @dataclass
@@ -60,11 +76,12 @@ class Truth:
 
 @dataclass
 class Trace:
-    """Noisy GPS fixes of one drive."""
+    """Noisy GPS fixes of one drive (``stationary``: optional standing-car hint per fix)."""
 
     time_s: np.ndarray
     lat: np.ndarray
     lon: np.ndarray
+    stationary: np.ndarray | None = None
 
 
 # ---------------------------------------------------------------------- synthetic drives
@@ -193,22 +210,46 @@ def evaluate(
     matched_lat: np.ndarray,
     matched_lon: np.ndarray,
 ) -> dict[str, np.ndarray]:
-    """Per-fix scores: on route (+-WINDOW_S), on the exact way, error (m, NaN if unmatched)."""
+    """Per-fix scores: on route (+-WINDOW_S), on the exact way, error (m, NaN if unmatched).
+
+    A truth way id of -1 means unknown (the embedded world's SUMO junction-internal edges): the
+    on-route window then also accepts the nearest known ways before and after it in time, and the
+    exact-way score skips such fixes (``exact_known`` is False there). ``near`` (a diagnostic):
+    on route, or the matched way passes within NEAR_M of the true position at that instant.
+    """
     t = trace.time_s
-    lo = np.searchsorted(truth.time_s, t - WINDOW_S, side="left")
-    hi = np.searchsorted(truth.time_s, t + WINDOW_S, side="right")
+    n = truth.time_s.size
+    way = truth.way_id
+    known = way >= 0
+    rows = np.arange(n)
+    last = np.maximum.accumulate(np.where(known, rows, -1))  # last known row <= i
+    nxt = np.minimum.accumulate(np.where(known, rows, n)[::-1])[::-1]  # first known row >= i
+    prev_way = np.where(last >= 0, way[np.maximum(last, 0)], -1)
+    next_way = np.where(nxt < n, way[np.minimum(nxt, n - 1)], -1)
+    lo = np.clip(np.searchsorted(truth.time_s, t - WINDOW_S, side="left"), 0, n - 1)
+    hi = np.maximum(np.searchsorted(truth.time_s, t + WINDOW_S, side="right"), lo + 1)
     on_route = np.array(
         [
-            w >= 0 and bool(np.any(truth.way_id[a:b] == w))
+            w >= 0 and (w == prev_way[a] or w == next_way[b - 1] or bool(np.any(way[a:b] == w)))
             for w, a, b in zip(matched_way, lo, hi, strict=True)
         ]
     )
-    nearest = np.clip(np.searchsorted(truth.time_s, t), 0, truth.time_s.size - 1)
-    exact = (matched_way >= 0) & (matched_way == truth.way_id[nearest])
+    nearest = np.clip(np.searchsorted(truth.time_s, t), 0, n - 1)
+    exact = (matched_way >= 0) & (matched_way == way[nearest])
     tx, ty = road_map.to_xy(truth.lat, truth.lon)
+    px, py = np.interp(t, truth.time_s, tx), np.interp(t, truth.time_s, ty)
     mx, my = road_map.to_xy(matched_lat, matched_lon)
-    err = np.hypot(mx - np.interp(t, truth.time_s, tx), my - np.interp(t, truth.time_s, ty))
-    return {"on_route": on_route, "exact": exact, "error_m": err}
+    err = np.hypot(mx - px, my - py)
+    c = road_map.query_edges(px, py, NEAR_M)
+    near = on_route.copy()
+    near[c.point[road_map.edge_way_id[c.edge] == np.asarray(matched_way)[c.point]]] = True
+    return {
+        "on_route": on_route,
+        "exact": exact,
+        "exact_known": known[nearest],
+        "near": near,
+        "error_m": err,
+    }
 
 
 Matcher = Callable[[Trace], tuple[np.ndarray, np.ndarray, np.ndarray]]
@@ -216,7 +257,7 @@ Matcher = Callable[[Trace], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 def semdrive_runner(matcher: MapMatcher) -> Matcher:
     def run(trace: Trace) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        r = matcher.match(trace.time_s, trace.lat, trace.lon)
+        r = matcher.match(trace.time_s, trace.lat, trace.lon, trace.stationary)
         return r.osm_way_id, r.matched_lat, r.matched_lon
 
     return run
@@ -288,6 +329,47 @@ class Scores:
     exact_way: float
     error_p50_m: float
     error_p90_m: float
+    exact_skipped: int = 0  # fixes left out of ``exact_way``: their true way is unknown
+    near: float = float("nan")  # on route, or the matched way within NEAR_M of the truth
+    per_fix: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    run_totals: list[tuple[int, float]] = field(default_factory=list, repr=False)  # (points, s)
+
+
+def summarise(
+    label: str, per_fix: dict[str, np.ndarray], run_totals: list[tuple[int, float]]
+) -> Scores:
+    """Scores from concatenated per-fix arrays and (points, CPU seconds) of each timing run."""
+    speeds = [n / max(sec, 1e-9) for n, sec in run_totals] or [float("nan")]
+    known = per_fix["exact_known"]
+    err = per_fix["error_m"][np.isfinite(per_fix["error_m"])]
+    p50, p90 = np.percentile(err, [50, 90]) if err.size else (np.nan, np.nan)
+    return Scores(
+        label,
+        int(per_fix["on_route"].size),
+        float(statistics.median(speeds)),
+        float(max(speeds)),
+        float(per_fix["on_route"].mean()),
+        float(per_fix["exact"][known].mean()) if known.any() else float("nan"),
+        float(p50),
+        float(p90),
+        int((~known).sum()),
+        float(per_fix["near"].mean()),
+        per_fix,
+        run_totals,
+    )
+
+
+def combine(label: str, parts: list[Scores]) -> Scores:
+    """Pool several :class:`Scores` (e.g. one per map): per-fix scores concatenated, run k's
+    points and seconds summed over the parts (so the speed is the median of pooled runs)."""
+    keys = parts[0].per_fix.keys()
+    per_fix = {k: np.concatenate([p.per_fix[k] for p in parts]) for k in keys}
+    n_runs = min(len(p.run_totals) for p in parts)
+    totals = [
+        (sum(p.run_totals[r][0] for p in parts), sum(p.run_totals[r][1] for p in parts))
+        for r in range(n_runs)
+    ]
+    return summarise(label, per_fix, totals)
 
 
 def score(
@@ -296,43 +378,31 @@ def score(
     run: Matcher,
     cases: list[tuple[Trace, Truth]],
     runs: int = 1,
+    clock: Callable[[], float] = time.process_time,
 ) -> Scores:
     """Run ``run`` over all (trace, truth) cases ``runs`` times: median speed, first-run accuracy.
 
     This is the pluggable entry point: any trace source (synthetic drives here, the embedded
-    world's ground truth elsewhere) only has to build :class:`Trace` and :class:`Truth` arrays.
+    world's ground truth in ``--embedded`` mode) only has to build :class:`Trace` and
+    :class:`Truth` arrays. ``clock`` measures the matcher's CPU seconds (default: this process's,
+    one core whatever else runs; Meili's runner passes its server process's).
     """
-    speeds: list[float] = []
+    run_totals: list[tuple[int, float]] = []
     outs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for rep in range(max(1, runs)):
         n_pts = 0
         elapsed = 0.0
-        for k, (trace, _) in enumerate(cases):
-            t0 = time.process_time()  # CPU time of this process: one core, whatever else runs
+        for trace, _ in cases:
+            t0 = clock()
             out = run(trace)
-            elapsed += time.process_time() - t0
+            elapsed += clock() - t0
             n_pts += trace.time_s.size
             if rep == 0:
                 outs.append(out)
-            elif k == 0:
-                del out
-        speeds.append(n_pts / max(elapsed, 1e-9))
+        run_totals.append((n_pts, elapsed))
     per = [evaluate(road_map, tr, truth, *o) for (tr, truth), o in zip(cases, outs, strict=True)]
-    on_route = np.concatenate([p["on_route"] for p in per])
-    exact = np.concatenate([p["exact"] for p in per])
-    err = np.concatenate([p["error_m"] for p in per])
-    err = err[np.isfinite(err)]
-    p50, p90 = np.percentile(err, [50, 90]) if err.size else (np.nan, np.nan)
-    return Scores(
-        label,
-        int(on_route.size),
-        float(statistics.median(speeds)),
-        float(max(speeds)),
-        float(on_route.mean()),
-        float(exact.mean()),
-        float(p50),
-        float(p90),
-    )
+    per_fix = {k: np.concatenate([p[k] for p in per]) for k in per[0]}
+    return summarise(label, per_fix, run_totals)
 
 
 HEADER = (
@@ -351,6 +421,337 @@ def print_row(scenario: str, s: Scores) -> None:
     sys.stdout.flush()
 
 
+# ---------------------------------------------------------------------- embedded world
+REPO_ROOT = Path(__file__).resolve().parents[1]
+TARGET_NOISE_M = 10.0  # per-axis std of the noisy variant, recorded error included
+
+
+@dataclass
+class EmbeddedRoute:
+    """One simulated route: its recorded 1 Hz fixes and the 10 Hz ground truth."""
+
+    name: str
+    map_path: Path
+    trace: Trace  # rows where a new fix arrives; stationary = CAN speed < STANDING_KMH
+    truth: Truth  # every row; way_id -1 on SUMO junction-internal edges
+    outlier: np.ndarray  # per fix: the simulator made it an outlier
+
+
+def load_embedded(data_dir: str | os.PathLike[str]) -> list[EmbeddedRoute]:
+    """Every route under ``DATA_DIR/recordings`` (read as the pipeline reads it)."""
+    import pandas as pd
+
+    from semdrive.maps.stages import STANDING_KMH
+    from semdrive.recording.reader import list_routes, read_embedded_route, route_info
+
+    routes = []
+    for route_dir in list_routes(Path(data_dir) / "recordings"):
+        table, _ = read_embedded_route(route_dir, with_ground_truth=True, image_check="none")
+        t = table["time"].to_numpy(np.float64)
+        fix = table["gps_new_fix"].to_numpy(bool)
+        way = pd.to_numeric(table["true_osm_way_id"], errors="coerce")
+        truth = Truth(
+            time_s=t,
+            lat=table["true_latitude"].to_numpy(np.float64),
+            lon=table["true_longitude"].to_numpy(np.float64),
+            way_id=way.fillna(-1).to_numpy(np.int64),
+        )
+        trace = Trace(
+            time_s=t[fix],
+            lat=table["gpsLatitude"].to_numpy(np.float64)[fix],
+            lon=table["gpsLongitude"].to_numpy(np.float64)[fix],
+            stationary=(table["canSpeed"] < STANDING_KMH).to_numpy()[fix],
+        )
+        map_path = (route_dir.parent / route_info(route_dir)["map_file"]).resolve()
+        outlier = table["gps_outlier"].to_numpy(bool)[fix]
+        routes.append(EmbeddedRoute(route_dir.name, map_path, trace, truth, outlier))
+    if not routes:
+        raise FileNotFoundError(f"no recorded routes under {Path(data_dir) / 'recordings'}")
+    return routes
+
+
+def fix_error(road_map: RoadMap, tr: Trace, truth: Truth) -> tuple[np.ndarray, np.ndarray]:
+    """East and north error (m) of the fixes against the true position."""
+    fx, fy = road_map.to_xy(tr.lat, tr.lon)
+    tx, ty = road_map.to_xy(truth.lat, truth.lon)
+    return fx - np.interp(tr.time_s, truth.time_s, tx), fy - np.interp(tr.time_s, truth.time_s, ty)
+
+
+def every_kth(trace: Trace, k: int) -> Trace:
+    st = None if trace.stationary is None else trace.stationary[::k]
+    return Trace(trace.time_s[::k], trace.lat[::k], trace.lon[::k], st)
+
+
+def with_extra_noise(
+    road_map: RoadMap, trace: Trace, sigma_m: float, rng: np.random.Generator
+) -> Trace:
+    """The fixes plus i.i.d. Gaussian noise of ``sigma_m`` per axis (east, north)."""
+    x, y = road_map.to_xy(trace.lat, trace.lon)
+    lat, lon = road_map.to_latlon(
+        x + rng.normal(0, sigma_m, x.size), y + rng.normal(0, sigma_m, y.size)
+    )
+    return Trace(trace.time_s, lat, lon, trace.stationary)
+
+
+def meili_pbf(map_path: Path) -> Path:
+    """A .osm.pbf of ``map_path`` for Valhalla (which reads only PBF): the file itself, or an
+    osmium conversion cached under data/cache/meili_maps/ (keyed by the source's content)."""
+    if map_path.name.endswith(".pbf"):
+        return map_path
+    import hashlib
+
+    import osmium
+
+    digest = hashlib.sha256(map_path.read_bytes()).hexdigest()[:16]
+    stem = map_path.name.split(".")[0]
+    out = REPO_ROOT / "data" / "cache" / "meili_maps" / f"{stem}-{digest}.osm.pbf"
+    if not out.is_file():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(f".{out.stem}.{os.getpid()}.osm.pbf")
+        writer = osmium.SimpleWriter(str(tmp), overwrite=True)
+        try:
+            for obj in osmium.FileProcessor(str(map_path)):
+                writer.add(obj)
+        finally:
+            writer.close()
+        os.replace(tmp, out)
+    return out
+
+
+def process_cpu_clock(pid: int) -> Callable[[], float]:
+    """CPU seconds of another process, all its threads, from /proc/PID/task/*/schedstat (ns
+    resolution; /proc/PID/stat counts 10 ms ticks, too coarse for Meili's short requests)."""
+
+    def clock() -> float:
+        total = 0
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            try:
+                with open(f"/proc/{pid}/task/{tid}/schedstat") as fh:
+                    total += int(fh.read().split()[0])
+            except (FileNotFoundError, ProcessLookupError):
+                continue  # a thread that just ended
+        return total / 1e9
+
+    return clock
+
+
+def meili_runner(
+    server: object, noise_m: float, search_radius_m: float, wall: list[float] | None = None
+) -> Matcher:
+    """Meili's trace_attributes, ``gps_accuracy`` = the noise (at least Meili's default 5 m).
+
+    Meili's emission sigma is its service config's ``sigma_z`` (4.07 m): Valhalla 3.9.1 ignores a
+    per-request ``sigma_z``, and ``gps_accuracy`` (1 to 30 m tried) does not change its answer on
+    these traces. The wall time of each request is appended to ``wall``.
+    """
+
+    def run(trace: Trace) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        out = server.match(  # type: ignore[attr-defined]
+            trace.time_s,
+            trace.lat,
+            trace.lon,
+            gps_accuracy_m=max(5.0, noise_m),
+            search_radius_m=search_radius_m,
+        )
+        if wall is not None:
+            wall.append(out["meili_wall_s"])
+        return out["way_id"], out["lat"], out["lon"]
+
+    return run
+
+
+EMB_HEADER = (
+    f"{'scenario':<11} {'map':<11} {'matcher':<8} {'points':>6} {'points/s':>9} {'(best)':>8} "
+    f"{'on route':>8} {'exact way':>9} {'(skip)':>6} {'err p50':>7} {'err p90':>7} {'on/near':>7}"
+)
+
+
+def print_embedded_row(scenario: str, where: str, s: Scores) -> None:
+    print(
+        f"{scenario:<11} {where:<11} {s.matcher:<8} {s.points:>6d} {s.points_per_s:>9.0f} "
+        f"{s.best_points_per_s:>8.0f} {100 * s.on_route:>7.2f}% {100 * s.exact_way:>8.2f}% "
+        f"{s.exact_skipped:>6d} {s.error_p50_m:>7.2f} {s.error_p90_m:>7.2f} {100 * s.near:>6.2f}%"
+    )
+    sys.stdout.flush()
+
+
+def embedded_scenarios(
+    road_map: RoadMap, routes: list[EmbeddedRoute], seed: int, noise_seeds: int = 1
+) -> tuple[dict[str, tuple[list[tuple[Trace, Truth]], float, float]], str]:
+    """The three variants of one map's routes: name -> (cases, period s, noise m per axis).
+
+    ``1 Hz, rec.`` are the recorded fixes, ``5 s, rec.`` every 5th of them, ``1 Hz, 10 m`` the
+    recorded fixes plus seeded i.i.d. Gaussian noise per axis of sqrt(10^2 - s^2) m, where s is
+    the recorded error's per-axis RMS (bias included, the simulator's outliers left out), so the
+    total is ~10 m per axis like the synthetic ``1 Hz, 10 m``; with ``noise_seeds`` > 1 it pools
+    that many draws (seeds ``seed`` on). Also returns a description line.
+    """
+    ex, ey = zip(*(fix_error(road_map, r.trace, r.truth) for r in routes), strict=True)
+    ex, ey = np.concatenate(ex), np.concatenate(ey)
+    inlier = ~np.concatenate([r.outlier for r in routes])
+    rec = float(np.sqrt(np.mean(ex[inlier] ** 2 + ey[inlier] ** 2) / 2))
+    extra = float(np.sqrt(max(TARGET_NOISE_M**2 - rec**2, 0.0)))
+    base = [(r.trace, r.truth) for r in routes]
+    noisy = []
+    for s in range(seed, seed + max(1, noise_seeds)):
+        for k, (tr, truth) in enumerate(base):
+            rng = np.random.default_rng([s, int(TARGET_NOISE_M), k, len(routes[k].name)])
+            noisy.append((with_extra_noise(road_map, tr, extra, rng), truth))
+    seeds = f"seed {seed}" if noise_seeds <= 1 else f"seeds {seed}-{seed + noise_seeds - 1} pooled"
+    nx, ny = zip(*(fix_error(road_map, tr, truth) for tr, truth in noisy), strict=True)
+    noisy_err = np.hypot(np.concatenate(nx), np.concatenate(ny))
+    stand = np.concatenate([r.trace.stationary for r in routes])
+    err = np.hypot(ex, ey)
+    line = (
+        f"recorded GPS error median {np.median(err):.2f} m, p90 {np.percentile(err, 90):.2f} m, "
+        f"{rec:.2f} m per axis (RMS without the {(~inlier).sum()} outliers); "
+        f"{100 * stand.mean():.1f}% of fixes standing (CAN < 2 km/h);\n  "
+        f"{TARGET_NOISE_M:.0f} m variant: + {extra:.2f} m per axis ({seeds}), error median "
+        f"{np.median(noisy_err):.2f} m, p90 {np.percentile(noisy_err, 90):.2f} m"
+    )
+    scen = {
+        "1 Hz, rec.": (base, 1.0, rec),
+        "5 s, rec.": ([(every_kth(tr, 5), truth) for tr, truth in base], 5.0, rec),
+        f"1 Hz, {TARGET_NOISE_M:.0f} m": (noisy, 1.0, TARGET_NOISE_M),
+    }
+    return scen, line
+
+
+def run_embedded(args: argparse.Namespace) -> int:
+    """``--embedded``: the matchers side by side on the embedded world's recorded traces."""
+    routes = load_embedded(args.embedded)
+    load0 = os.getloadavg()
+    by_map: dict[Path, list[EmbeddedRoute]] = {}
+    for r in routes:
+        by_map.setdefault(r.map_path, []).append(r)
+    print(
+        f"{len(routes)} routes from {args.embedded}: "
+        + ", ".join(f"{p.name} ({len(rs)})" for p, rs in by_map.items())
+        + f"; {os.cpu_count()} CPUs, load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}"
+    )
+    matchers = ["semdrive"]
+    if not args.no_leuven:
+        matchers.append("leuven")
+    if not args.no_meili:
+        matchers.append("meili")
+    results: dict[str, dict[str, dict[str, Scores]]] = {}  # scenario -> matcher -> map -> Scores
+    setup: list[str] = []
+    for map_path, map_routes in by_map.items():
+        where = map_path.name.split(".")[0]
+        t0 = time.perf_counter()
+        rm = RoadMap.from_osm(map_path)
+        t_map = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        matcher = MapMatcher(rm, MatcherConfig())
+        t_ubodt = time.perf_counter() - t0
+        scen, line = embedded_scenarios(rm, map_routes, args.seed, args.noise_seeds)
+        print(f"\n{where}: {rm}\n  {line}")
+        setup.append(
+            f"{where}: semdrive map load {t_map:.2f} s, UBODT (delta "
+            f"{matcher.config.ubodt_delta_m:.0f} m) {t_ubodt:.2f} s ({matcher.ubodt.n_entries} "
+            f"entries, {matcher.ubodt.nbytes / 1e6:.1f} MB)"
+        )
+        server = None
+        if "meili" in matchers:
+            from meili import MeiliServer
+
+            t0 = time.perf_counter()
+            pbf = meili_pbf(map_path)
+            t_pbf = time.perf_counter() - t0
+            server = MeiliServer(pbf)
+            server.start()
+            tiles = (
+                "tiles from cache"
+                if server.tile_build_s is None
+                else f"tiles built in {server.tile_build_s:.2f} s"
+            )
+            conv = "" if pbf == map_path else f"osmium .osm -> {pbf.name} {t_pbf:.2f} s, "
+            setup.append(
+                f"{where}: meili {conv}{tiles}, valhalla_service ready after "
+                f"{server.startup_s:.2f} s"
+            )
+        print(EMB_HEADER)
+        try:
+            for name, (cases, period, noise) in scen.items():
+                res = results.setdefault(name, {})
+                sd = score(rm, "semdrive", semdrive_runner(matcher), cases, args.runs)
+                res.setdefault("semdrive", {})[where] = sd
+                print_embedded_row(name, where, sd)
+                if "leuven" in matchers:
+                    t0 = time.perf_counter()
+                    lv = leuven_runner(rm, noise, non_emitting_states=period > 1.0)
+                    t_lv = time.perf_counter() - t0
+                    lvs = score(rm, "leuven", lv, cases, args.baseline_runs)
+                    res.setdefault("leuven", {})[where] = lvs
+                    print_embedded_row(name, where, lvs)
+                    if name == next(iter(scen)):
+                        setup.append(f"{where}: leuven InMemMap {t_lv:.2f} s")
+                if server is not None:
+                    wall: list[float] = []
+                    clock = process_cpu_clock(server._proc.pid)  # the service's CPU seconds
+                    mr = meili_runner(server, noise, matcher.config.radius_m, wall)
+                    ms = score(rm, "meili", mr, cases, args.baseline_runs, clock=clock)
+                    res.setdefault("meili", {})[where] = ms
+                    print_embedded_row(name, where, ms)
+                    n_pts = sum(tr.time_s.size for tr, _ in cases)
+                    per_run = [
+                        sum(wall[i : i + len(cases)]) for i in range(0, len(wall), len(cases))
+                    ]
+                    setup.append(
+                        f"{where}, {name}: meili HTTP round trips (client wall time) "
+                        f"{n_pts / statistics.median(per_run):,.0f} points/s"
+                    )
+        finally:
+            if server is not None:
+                server.stop()
+
+    load1 = os.getloadavg()
+    print(
+        f"\nsemdrive: median of {args.runs} runs, leuven and meili of {args.baseline_runs}; "
+        "points/s per CPU second of the matching process, one core (meili: its valhalla_service, "
+        f"1 worker); load average at start {load0[0]:.2f}, now {load1[0]:.2f} {load1[1]:.2f} "
+        f"{load1[2]:.2f}\n"
+        "on route: the matched way was driven within +-3 s (on junction-internal truth rows: the "
+        "nearest known ways before and after); exact way: the true way at that instant, "
+        "(skip) fixes whose true way is unknown left out; err: matched vs true position (m); "
+        f"on/near: on route or the matched way passes within {NEAR_M} m of the true position"
+    )
+    print(EMB_HEADER)
+    print("-" * len(EMB_HEADER))
+    overall: dict[str, dict[str, Scores]] = {}
+    for name, res in results.items():
+        for m in matchers:
+            for where, sc in res[m].items():
+                print_embedded_row(name, where, sc)
+            overall.setdefault(name, {})[m] = combine(m, list(res[m].values()))
+            print_embedded_row(name, "all", overall[name][m])
+        print()
+    print("not counted above:\n  " + "\n  ".join(setup))
+    # the project's targets: >= 98 % on route at 1 Hz; at 10 m and 5 s at least Meili's;
+    # >= 20,000 points/s on one core
+    names = list(results)
+    sd = overall[names[0]]["semdrive"]
+    print("\ntargets (all routes):")
+    print(
+        f"  {names[0]} on route >= 98%: semdrive {100 * sd.on_route:.2f}%"
+        f" -> {'met' if sd.on_route >= 0.98 else 'MISSED'}"
+    )
+    for name in names[1:]:
+        if "meili" in matchers:
+            a, b = overall[name]["semdrive"], overall[name]["meili"]
+            print(
+                f"  {name} on route >= meili: semdrive {100 * a.on_route:.2f}% vs meili "
+                f"{100 * b.on_route:.2f}% -> {'met' if a.on_route >= b.on_route else 'MISSED'}"
+            )
+    for name in names:
+        sp = overall[name]["semdrive"]
+        print(
+            f"  {name} >= 20,000 points/s: semdrive {sp.points_per_s:,.0f} (best "
+            f"{sp.best_points_per_s:,.0f}) -> {'met' if sp.points_per_s >= 20_000 else 'MISSED'}"
+        )
+    return 0
+
+
 SCENARIOS = [("1 Hz, 5 m", 1.0, 5.0), ("1 Hz, 10 m", 1.0, 10.0), ("5 s, 5 m", 5.0, 5.0)]
 
 
@@ -364,7 +765,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--leuven-drives", type=int, default=None, help="drives for leuven (all)")
     ap.add_argument("--no-leuven", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--embedded",
+        metavar="DATA_DIR",
+        default=None,
+        help="score on the embedded world's recorded traces (DATA_DIR/recordings) instead",
+    )
+    ap.add_argument("--baseline-runs", type=int, default=3, help="--embedded: leuven/meili runs")
+    ap.add_argument("--no-meili", action="store_true", help="--embedded: leave Meili out")
+    ap.add_argument(
+        "--noise-seeds", type=int, default=1, help="--embedded: draws of the 10 m noise, pooled"
+    )
     args = ap.parse_args(argv)
+    if args.embedded is not None:
+        return run_embedded(args)
 
     path = args.map or helsinki_path()
     t0 = time.perf_counter()

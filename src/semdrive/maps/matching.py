@@ -442,7 +442,7 @@ class MapMatcher:
         """Match GPS fixes (WGS84 degrees, seconds since any epoch) in the given order.
 
         ``stationary`` (one bool per fix, e.g. from CAN speed < 0.5 m/s) says where the car
-        stood still; without it a detector guesses from the GPS (``stationary_radius_m``).
+        stood still; a detector on the GPS (``stationary_radius_m``) adds what it finds.
         Consecutive standing fixes are matched as one observation.
         """
         lat = np.asarray(lat, dtype=np.float64).ravel()
@@ -512,21 +512,23 @@ class MapMatcher:
         vidx = np.flatnonzero(valid)
         vx, vy, vt = x[vidx], y[vidx], t[vidx]
         fix_cand = self.road_map.query_edges(vx, vy, cfg.radius_m, cfg.max_candidates)
+        radius = cfg.stationary_radius_m
+        if radius is None:
+            radius = cfg.stationary_noise_factor * _noise_estimate(
+                fix_cand, vidx.size, cfg.sigma_z_m
+            )
+        dt = np.diff(vt)
+        period = float(np.median(dt)) if dt.size else 1.0
+        window = max(1, round(cfg.stationary_window_s / max(period, 1e-3)))
+        st = _detect_stationary(vx, vy, window, radius)
         if stationary is not None:
+            # The caller's mask (CAN speed) is certain where it says "standing"; the GPS
+            # detector adds standing stretches it misses. Their union matched best on the
+            # embedded world (bench/match_speed.py --embedded).
             hint = np.asarray(stationary, dtype=bool).ravel()
             if hint.size != n:
                 raise ValueError("stationary must have one entry per fix")
-            st = hint[vidx]
-        else:
-            radius = cfg.stationary_radius_m
-            if radius is None:
-                radius = cfg.stationary_noise_factor * _noise_estimate(
-                    fix_cand, vidx.size, cfg.sigma_z_m
-                )
-            dt = np.diff(vt)
-            period = float(np.median(dt)) if dt.size else 1.0
-            window = max(1, round(cfg.stationary_window_s / max(period, 1e-3)))
-            st = _detect_stationary(vx, vy, window, radius)
+            st = st | hint[vidx]
         obs = _Observations.group(vt, vx, vy, st, cfg.max_gap_s)
         cand = self._observation_candidates(obs, fix_cand)
         has_cand = np.zeros(obs.size, dtype=bool)
