@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from semdrive.config import load_config, to_dict
 from semdrive.dataset.datamodule import RawSamples, SampleDecoder, ShardDataModule
@@ -50,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--write-samples", type=int, default=3000)
     args = parser.parse_args(argv)
+    # One thread, as in a DataLoader worker: intra-op threads on tiny tensors only contend.
+    torch.set_num_threads(1)
     data = Path(args.data)
     cfg = to_dict(load_config("shards", [f"data_dir={data}"]))
     spec = SampleSpec(int(cfg["history"]), int(cfg["stride"]), tuple(cfg["renders"]))
@@ -110,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
                 "read_samples_per_s_raw_layout": median["raw"],
                 "shards_over_raw": round(median["shards"] / median["raw"], 2),
                 "write_samples_per_s": median["write"],
+                "torch_threads": torch.get_num_threads(),
                 "load_average": os.getloadavg()[0],
             },
             indent=2,

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from semdrive.dataset.datamodule import ShardDataModule
 from semdrive.dataset.samples import SampleSpec, sample_index, subset_membership
@@ -169,8 +170,9 @@ def test_datamodule_batches_and_skips_a_truncated_shard(tmp_path: Path, caplog) 
     module = ShardDataModule(
         str(tmp_path / "shards"), batch_size=4, renders=("here",), train_batches_per_epoch=3
     )
-    batch = next(iter(module.train_dataloader()))
+    batch = module.on_after_batch_transfer(next(iter(module.train_dataloader())), 0)
     assert batch["camera"].shape == (4, 3, 3, 18, 32)
+    assert batch["camera"].dtype == torch.float32 and 0 <= batch["camera"].min() <= 1
     assert batch["here"].shape == (4, 3, 3, 18, 32)
     assert batch["features"].shape[:2] == (4, 3) and batch["target"].shape == (4, 3, 2)
     assert sum(1 for _ in module.train_dataloader()) == 3  # the stated epoch length

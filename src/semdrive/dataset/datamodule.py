@@ -1,11 +1,13 @@
 """The LightningDataModule over WebDataset shards (and the same samples from raw files).
 
-A batch is a dict (the contract of ``semdrive.models``):
-``camera`` (B, K, 3, H, W) RGB in [0, 1]; ``here`` and ``tomtom`` (B, K, 3, h, w)
-map renders; ``features`` (B, K, F) the encoded semantic vector n_t; ``target``
-(B, 3, 2) the human's (steering, speed) at t+1, t+2, t+3 s normalised with
-the training split's statistics; ``target_raw`` the same in degrees and km/h;
-``meta`` a list of per-sample dicts (route, frame, subsets, distances).
+A batch is a dict (the contract of ``semdrive.models``): ``camera``
+(B, K, 3, H, W) RGB; ``here`` and ``tomtom`` (B, K, 3, h, w) map renders (uint8
+while loading, float in [0, 1] once the batch is on the training device:
+converting tiny images one by one costs more than decoding them); ``features``
+(B, K, F) the encoded semantic vector n_t; ``target`` (B, 3, 2) the human's
+(steering, speed) at t+1, t+2, t+3 s normalised with the training split's
+statistics; ``target_raw`` the same in degrees and km/h; ``meta`` a list of
+per-sample dicts (route, frame, subsets, distances).
 
 Training reads shards resampled with replacement, split across nodes and
 workers (so DDP ranks and loader workers see different shards), through a
@@ -51,7 +53,18 @@ def _image(data: bytes, size: tuple[int, int] | None) -> torch.Tensor:
     array = cv2.cvtColor(array, cv2.COLOR_BGR2RGB)
     if size is not None and (array.shape[1], array.shape[0]) != tuple(size):
         array = cv2.resize(array, tuple(size), interpolation=cv2.INTER_AREA)
-    return torch.from_numpy(array).permute(2, 0, 1).float().div_(255.0)
+    return torch.from_numpy(array).permute(2, 0, 1)  # uint8 (3, H, W)
+
+
+IMAGE_KEYS = ("camera", "here", "tomtom")
+
+
+def images_to_float(batch: dict[str, Any]) -> dict[str, Any]:
+    """uint8 image tensors of a batch -> float32 in [0, 1] (once per batch, on its device)."""
+    for key in IMAGE_KEYS:
+        if key in batch and batch[key].dtype == torch.uint8:
+            batch[key] = batch[key].float().div_(255.0)
+    return batch
 
 
 class SampleDecoder:
@@ -185,6 +198,9 @@ class ShardDataModule(L.LightningDataModule):
             )
             loader = loader.with_epoch(per_epoch)
         return loader
+
+    def on_after_batch_transfer(self, batch: dict[str, Any], dataloader_idx: int) -> dict:
+        return images_to_float(batch)
 
     def train_dataloader(self) -> Iterator:
         return self._loader("train", train=True)
