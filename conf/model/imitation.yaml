@@ -1,0 +1,32 @@
+# The LightningModule of the imitation-trained models (SmoothL1, Adam lr 1e-4), with the
+# driving model under `net`. An experiment fills `net` from the submodule groups:
+#   model/camera (model.net.camera), model/segmentation (model.net.camera.masks),
+#   model/attention (model.net.camera.attention), model/map_encoder (model.net.visual_map),
+#   model/semantic (model.net.semantic_map), model/control (model.net.control).
+defaults:
+  - control: two_heads
+  - _self_
+
+_target_: semdrive.training.imitation.ImitationModule
+lr: 1.0e-4
+
+net:
+  _target_: semdrive.models.driving.DrivingModel
+  # Width F of the semantic map vector n_t, fixed by the shards' encoding: `data.feature_dim`
+  # when the data config has it, else 37 (len(semdrive.dataset.encoding.feature_layout()[0]);
+  # ShardDataModule.feature_dim gives it for a shards folder).
+  feature_dim: ${oc.select:data.feature_dim,37}
+  render_key: here            # here | tomtom: which visual map render the model reads
+  drivelet_loss_weight: 1.0   # SmoothL1 on the t+1..t+3 s drivelet, next to the t+1 s term
+  smooth_l1_beta: 1.0
+  camera: null
+  visual_map: null
+  semantic_map: null
+  # Target statistics for real units: Drive360's published constants by default; the
+  # training entry point passes the training split's (build_lightning_module(cfg, stats)).
+  stats:
+    _target_: semdrive.models.batch.NormalisationStats
+    steering_mean_deg: -5.41
+    steering_std_deg: 73.41
+    speed_mean_kmh: 13.43
+    speed_std_kmh: 7.83

@@ -1,0 +1,39 @@
+# `python src/train.py +experiment=<name> [overrides]` trains one model of DESIGN.md's
+# experiments table. Without +experiment there is no model: the error lists the names.
+defaults:
+  - size: embedded
+  - _self_
+
+data_dir: data/embedded
+data:
+  shards_dir: ${data_dir}/shards
+  num_workers: 2              # loader workers decode single-threaded (see datamodule docs)
+  shuffle_buffer: 1000
+segmentation_checkpoint: ${data_dir}/segmentation/model.pt   # for segmask/attention/full
+
+trainer:
+  max_epochs: ${size.epochs}
+  accelerator: auto
+  devices: auto
+  strategy: auto              # multi-GPU: trainer.strategy=ddp trainer.devices=4
+  log_every_n_steps: 10
+  deterministic: true
+  enable_progress_bar: true
+  num_sanity_val_steps: 0
+  limit_val_batches: 200      # validation batches per epoch (the test split is the evaluation)
+
+mlflow:
+  tracking_uri: sqlite:///mlflow.db   # MLflow 3 needs a database backend; `mlflow ui --backend-store-uri sqlite:///mlflow.db`
+  experiment_name: semdrive
+
+checkpoint_dir: checkpoints/${experiment.name}
+ckpt_path: null               # last = resume from checkpoint_dir/last.ckpt (a killed run)
+seed: 0
+fast_dev_run: false
+
+hydra:
+  run:
+    dir: .                    # no outputs/<date> folders: DVC tracks plain paths
+  output_subdir: null
+  job:
+    chdir: false

@@ -1,0 +1,111 @@
+"""The batch contract between the data pipeline and the driving models.
+
+The DataModule yields, and every model in :mod:`semdrive.models` consumes, a ``dict`` of
+tensors. ``B`` is the batch size and ``K`` the history length (``size.history`` in the
+config); index ``K - 1`` along the history axis is the current time step ``t``, index 0
+the oldest.
+
+=========== =================================== =============================================
+key         dtype, shape                        meaning
+=========== =================================== =============================================
+camera      float32 (B, K, 3, H, W)             front-camera RGB in [0, 1], oldest frame first
+here        float32 (B, K, 3, h, w)             HERE-style visual map render, RGB in [0, 1]
+tomtom      float32 (B, K, 3, h, w)             TomTom-like render (``hecker2018`` baseline)
+features    float32 (B, K, F)                   encoded semantic map vector n_t per step
+target      float32 (B, 3, 2)                   human (steering, speed) at t+1, t+2, t+3 s,
+                                                normalised with the training split's stats
+=========== =================================== =============================================
+
+``target[:, 0]`` is the t+1 s action the paper evaluates; ``target[:, :, 0]`` is the
+steering-wheel angle and ``target[:, :, 1]`` the speed, both as ``(x - mean) / std`` with
+the :class:`NormalisationStats` of the training split. The model's drivelet prediction has
+the same layout. ``F`` is fixed by the shards' encoding of the semantic map features and is
+given to the models through their config. Models read only the keys they need: a
+camera-free model never touches ``camera``, a map-free model never touches ``here``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TypedDict
+
+import torch
+from torch import Tensor
+
+#: Drivelet horizon of the targets: the actions at t+1, t+2 and t+3 s.
+HORIZON = 3
+#: Signals per action: steering-wheel angle and speed, in that order.
+SIGNALS = ("steering", "speed")
+
+
+class DrivingBatch(TypedDict, total=False):
+    """Typed view of the batch dict described in the module docstring."""
+
+    camera: Tensor
+    here: Tensor
+    tomtom: Tensor
+    features: Tensor
+    target: Tensor
+
+
+@dataclass(frozen=True)
+class NormalisationStats:
+    """Mean and standard deviation that turn normalised targets back into real units.
+
+    The defaults are Drive360's published constants; the training entry point passes the
+    statistics of its own training split.
+    """
+
+    steering_mean_deg: float = -5.41
+    steering_std_deg: float = 73.41
+    speed_mean_kmh: float = 13.43
+    speed_std_kmh: float = 7.83
+
+    @classmethod
+    def from_normalisation(
+        cls, normalisation: Mapping[str, Mapping[str, float]]
+    ) -> NormalisationStats:
+        """From the shards' ``stats.json`` layout (``ShardDataModule.normalisation``):
+        ``{"steering_deg": {"mean", "std"}, "speed_kmh": {"mean", "std"}}``."""
+        steering, speed = normalisation["steering_deg"], normalisation["speed_kmh"]
+        return cls(
+            float(steering["mean"]),
+            float(steering["std"]),
+            float(speed["mean"]),
+            float(speed["std"]),
+        )
+
+    @property
+    def mean(self) -> Tensor:
+        """(2,) tensor: steering mean (degrees), speed mean (km/h)."""
+        return torch.tensor([self.steering_mean_deg, self.speed_mean_kmh])
+
+    @property
+    def std(self) -> Tensor:
+        """(2,) tensor: steering std (degrees), speed std (km/h)."""
+        return torch.tensor([self.steering_std_deg, self.speed_std_kmh])
+
+
+def random_batch(
+    batch_size: int = 2,
+    history: int = 2,
+    image_hw: tuple[int, int] = (36, 64),
+    map_hw: tuple[int, int] = (48, 48),
+    feature_dim: int = 37,
+    generator: torch.Generator | None = None,
+    device: torch.device | str = "cpu",
+) -> DrivingBatch:
+    """A batch that follows the contract, filled with random values (tests and benchmarks)."""
+
+    def uniform(*shape: int) -> Tensor:
+        return torch.rand(*shape, generator=generator).to(device)
+
+    b, k = batch_size, history
+    return DrivingBatch(
+        camera=uniform(b, k, 3, *image_hw),
+        here=uniform(b, k, 3, *map_hw),
+        tomtom=uniform(b, k, 3, *map_hw),
+        features=torch.randn(b, k, feature_dim, generator=generator).to(device),
+        target=torch.randn(b, HORIZON, len(SIGNALS), generator=generator).to(device),
+    )

@@ -1,0 +1,73 @@
+"""Imitation learning: the LightningModule of the models without the human-like module.
+
+A thin wrapper: the :class:`~semdrive.models.driving.DrivingModel` owns the loss; this module
+adds the optimiser (Adam, lr 1e-4 as in the paper) and the logging, including the paper's
+accuracy metrics on the validation split in real units.
+"""
+
+from __future__ import annotations
+
+import torch
+from lightning.pytorch import LightningModule
+from torchmetrics import MeanSquaredError
+
+from semdrive.models.batch import DrivingBatch
+from semdrive.models.driving import DrivingModel, DrivingPrediction
+
+
+class ImitationModule(LightningModule):
+    """Trains ``net`` by SmoothL1 imitation of the human drivelet.
+
+    Logs ``train/loss`` (+ its t+1 s and drivelet terms), ``val/loss``, and at t+1 s
+    ``val/mse_steering_deg2`` (A_delta, degrees squared) and ``val/mse_speed_kmh2`` (A_v,
+    (km/h) squared).
+    """
+
+    def __init__(self, net: DrivingModel, lr: float = 1e-4) -> None:
+        super().__init__()
+        # Submodules are saved in the state dict, not as hyper-parameters.
+        self.save_hyperparameters(ignore=["net", "discriminator"])
+        self.net = net
+        self.lr = lr
+        self.val_mse_steering = MeanSquaredError()
+        self.val_mse_speed = MeanSquaredError()
+
+    def forward(self, batch: DrivingBatch) -> DrivingPrediction:
+        return self.net(batch)
+
+    def training_step(self, batch: DrivingBatch, batch_idx: int) -> torch.Tensor:
+        losses = self.net.compute_loss(batch, self.net(batch))
+        self._log_all("train", losses, batch)
+        return losses["loss"]
+
+    def validation_step(self, batch: DrivingBatch, batch_idx: int) -> None:
+        self._validate(batch)
+
+    def _validate(self, batch: DrivingBatch) -> DrivingPrediction:
+        prediction = self.net(batch)
+        self._log_all("val", self.net.compute_loss(batch, prediction), batch)
+        human = self.net.to_real_units(batch["target"][:, 0])
+        self.val_mse_steering(prediction.steering_deg, human[:, 0])
+        self.val_mse_speed(prediction.speed_kmh, human[:, 1])
+        size = len(batch["target"])
+        self.log("val/mse_steering_deg2", self.val_mse_steering, batch_size=size)
+        self.log("val/mse_speed_kmh2", self.val_mse_speed, batch_size=size)
+        return prediction
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        return torch.optim.Adam(trainable(self.net), lr=self.lr)
+
+    def _log_all(self, stage: str, values: dict[str, torch.Tensor], batch: DrivingBatch) -> None:
+        on_step = stage == "train"
+        self.log_dict(
+            {f"{stage}/{name}": value.detach() for name, value in values.items()},
+            on_step=on_step,
+            on_epoch=True,
+            prog_bar=False,
+            batch_size=len(batch["target"]),
+        )
+
+
+def trainable(module: torch.nn.Module) -> list[torch.nn.Parameter]:
+    """Parameters that train: the frozen segmentation network stays out of the optimiser."""
+    return [p for p in module.parameters() if p.requires_grad]

@@ -1,0 +1,128 @@
+"""Training one experiment: shards -> Lightning -> checkpoints + an MLflow run.
+
+The MLflow run gets the full resolved config as params and tags for the
+experiment name and the paper's model id. Checkpoints go to
+``checkpoint_dir`` (``last.ckpt`` after every epoch and at the end); with
+``ckpt_path=last`` a killed run resumes from there, in the same MLflow run.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.loggers import MLFlowLogger
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from semdrive.dataset.datamodule import ShardDataModule
+from semdrive.io import write_json
+from semdrive.models.batch import NormalisationStats
+from semdrive.training.experiments import available_experiments, build_lightning_module
+from semdrive.training.reproducibility import make_deterministic
+
+log = logging.getLogger(__name__)
+RUN_ID_FILE = "mlflow_run_id.txt"
+
+
+def _flat_params(cfg: DictConfig) -> dict[str, Any]:
+    """The resolved config as flat ``a.b.c`` MLflow params (values cut to MLflow's limit)."""
+    flat: dict[str, Any] = {}
+
+    def walk(node: Any, prefix: str) -> None:
+        if isinstance(node, dict):
+            for key, value in node.items():
+                walk(value, f"{prefix}{key}.")
+        else:
+            flat[prefix[:-1]] = str(node)[:6000]
+
+    walk(OmegaConf.to_container(cfg, resolve=True), "")
+    return flat
+
+
+def datamodule_for(cfg: DictConfig) -> ShardDataModule:
+    size = cfg.size
+    return ShardDataModule(
+        cfg.data.shards_dir,
+        batch_size=int(size.batch_size),
+        num_workers=int(cfg.data.num_workers),
+        shuffle_buffer=int(cfg.data.shuffle_buffer),
+        train_batches_per_epoch=int(size.train_batches_per_epoch),
+        camera_size=(int(size.image_width), int(size.image_height)),
+        render_size=(int(size.map_size), int(size.map_size)),
+        seed=int(cfg.seed),
+    )
+
+
+def prepare(cfg: DictConfig) -> tuple[DictConfig, ShardDataModule, L.LightningModule]:
+    """Check the experiment, read the shards' layout into the config, build data and model."""
+    if "experiment" not in cfg:
+        raise ValueError(
+            "no experiment given: python src/train.py +experiment=<name>, with <name> one of "
+            + ", ".join(available_experiments())
+        )
+    make_deterministic(int(cfg.seed))
+    datamodule = datamodule_for(cfg)
+    if datamodule.history != int(cfg.size.history):
+        raise ValueError(
+            f"the shards hold K={datamodule.history} frames per sample, size.history is "
+            f"{cfg.size.history}: rebuild the shards or pick a matching size"
+        )
+    with open_dict(cfg):
+        cfg.data.feature_dim = datamodule.feature_dim
+        masks = OmegaConf.select(cfg, "model.net.camera.masks")
+        if masks is not None:
+            checkpoint = Path(cfg.segmentation_checkpoint)
+            masks.network.checkpoint = str(checkpoint) if checkpoint.is_file() else None
+            if not checkpoint.is_file():
+                log.warning("no segmentation checkpoint at %s: random segmentation", checkpoint)
+    stats = NormalisationStats.from_normalisation(datamodule.normalisation)
+    return cfg, datamodule, build_lightning_module(cfg, stats)
+
+
+def train(cfg: DictConfig) -> dict[str, float]:
+    """Fit one experiment; return the final logged metrics."""
+    cfg, datamodule, module = prepare(cfg)
+    checkpoint_dir = Path(cfg.checkpoint_dir)
+    checkpoint_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = cfg.ckpt_path
+    run_id_file = checkpoint_dir / RUN_ID_FILE
+    resume = ckpt_path == "last" and (checkpoint_dir / "last.ckpt").is_file()
+    if ckpt_path == "last":
+        ckpt_path = str(checkpoint_dir / "last.ckpt") if resume else None
+    logger = MLFlowLogger(
+        experiment_name=cfg.mlflow.experiment_name,
+        tracking_uri=cfg.mlflow.tracking_uri,
+        run_name=cfg.experiment.name,
+        run_id=run_id_file.read_text().strip() if resume and run_id_file.is_file() else None,
+        tags={
+            "experiment": cfg.experiment.name,
+            "paper_model_id": str(cfg.experiment.paper_model_id),
+            "size": str(cfg.size.name),
+        },
+    )
+    if not resume:
+        logger.log_hyperparams(_flat_params(cfg))
+    run_id_file.write_text(logger.run_id + "\n")
+    checkpoints = ModelCheckpoint(
+        dirpath=checkpoint_dir, filename="epoch{epoch:03d}", save_last=True, save_top_k=-1,
+        auto_insert_metric_name=False,
+    )  # fmt: skip
+    trainer = L.Trainer(
+        **OmegaConf.to_container(cfg.trainer, resolve=True),
+        logger=logger,
+        callbacks=[checkpoints],
+        fast_dev_run=bool(cfg.fast_dev_run),
+        default_root_dir=str(checkpoint_dir),
+    )
+    trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
+    write_json(
+        {"run_id": logger.run_id, "experiment": cfg.experiment.name, "metrics": metrics},
+        checkpoint_dir / "train_summary.json",
+    )
+    log.info("trained %s: %s", cfg.experiment.name, json.dumps(metrics))
+    return metrics

@@ -1,0 +1,324 @@
+"""Driving models and their LightningModules, on random batches of tiny size."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import torch
+import torchvision
+from lightning.pytorch import LightningModule, Trainer
+from torch.utils.data import DataLoader
+
+from semdrive.models import (
+    DriveletDiscriminator,
+    FrontCamera,
+    MapAttention,
+    ResNet18Encoder,
+    SegmentationMasks,
+    VisualMapEncoder,
+    promotion_vector,
+    random_batch,
+)
+from semdrive.models.batch import DrivingBatch, NormalisationStats
+from semdrive.perception.segmentation import load_segmentation
+from semdrive.training import (
+    EncoderPretrainModule,
+    HumanLikeModule,
+    ImitationModule,
+    available_experiments,
+    build_driving_model,
+    build_lightning_module,
+    check_experiment,
+    compose_experiment,
+    make_deterministic,
+)
+
+pytestmark = pytest.mark.filterwarnings(
+    "ignore::lightning.fabric.utilities.warnings.PossibleUserWarning",
+    "ignore:.*does not have many workers.*",
+)
+
+PAPER_EXPERIMENTS = {
+    "xu2017": "Xu et al. 2017",
+    "hecker2018": "Hecker et al. 2018",
+    "camera": "1",
+    "render": "2",
+    "maps_only": "3",
+    "semantic": "4",
+    "segmask": "5",
+    "attention": "6",
+    "humanlike": "7",
+    "full": "8",
+}
+ATTENDING = {"attention", "full"}
+HUMAN_LIKE = {"humanlike", "full"}
+B, K, FEATURES = 2, 2, 37  # tiny size: 64x36 camera, 48x48 renders (conf/size/tiny.yaml)
+
+
+def tiny_batch(seed: int = 0, batch_size: int = B, feature_dim: int = FEATURES) -> DrivingBatch:
+    return random_batch(
+        batch_size, K, (36, 64), (48, 48), feature_dim, torch.Generator().manual_seed(seed)
+    )
+
+
+def build(name: str, *overrides: str) -> LightningModule:
+    return build_lightning_module(compose_experiment(name, size="tiny", overrides=overrides))
+
+
+def fit(module: LightningModule, batches: list[DrivingBatch], **trainer_args: int) -> Trainer:
+    trainer = Trainer(
+        accelerator="cpu",
+        devices=1,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+        **trainer_args,
+    )
+    trainer.fit(module, DataLoader(batches, batch_size=None))
+    return trainer
+
+
+def snapshot(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in module.state_dict().items()}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread() -> Iterator[None]:
+    """Tiny tensors gain little from a second thread, and on a loaded machine two OpenMP
+    threads spin-wait on each other (ten times slower measured); one thread keeps the file
+    fast everywhere."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture
+def no_downloads(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a model tried to download weights")
+
+    monkeypatch.setattr(torch.hub, "load_state_dict_from_url", refuse)
+    monkeypatch.setattr(torchvision.models.WeightsEnum, "get_state_dict", refuse)
+
+
+def test_the_ten_experiments_exist_with_their_paper_ids() -> None:
+    assert set(available_experiments()) == set(PAPER_EXPERIMENTS)
+    for name, paper_id in PAPER_EXPERIMENTS.items():
+        assert compose_experiment(name, size="tiny").experiment.paper_model_id == paper_id
+    with pytest.raises(ValueError, match="available: attention"):
+        check_experiment("attenion")
+
+
+@pytest.mark.parametrize("name", sorted(PAPER_EXPERIMENTS))
+def test_every_experiment_predicts_drivelets(name: str, no_downloads: None) -> None:
+    module = build(name)
+    assert isinstance(module, HumanLikeModule if name in HUMAN_LIKE else ImitationModule)
+    batch = tiny_batch()
+    prediction = module(batch)
+    assert prediction.drivelet.shape == (B, 3, 2)
+    assert torch.isfinite(prediction.drivelet).all()
+    expected_real = prediction.drivelet * module.net.target_std + module.net.target_mean
+    torch.testing.assert_close(prediction.drivelet_real, expected_real)
+    assert prediction.steering_deg.shape == prediction.speed_kmh.shape == (B,)
+    if name in ATTENDING:
+        assert prediction.attention.shape == (B, K, 19)
+    else:
+        assert prediction.attention is None
+    losses = module.net.compute_loss(batch, prediction)
+    assert set(losses) == {"loss", "next_action_loss", "drivelet_loss"}
+    assert losses["loss"].ndim == 0 and losses["loss"] > 0
+
+
+@pytest.mark.parametrize("size", ["embedded", "paper"])
+def test_the_real_sizes_compose_and_build(size: str) -> None:
+    cfg = compose_experiment("full", size=size)
+    module = build_lightning_module(cfg)
+    assert module.net.camera.encoder.out_dim == cfg.size.camera_latent
+    assert module.net.visual_map.pool.output_size == cfg.size.map_pool
+
+
+def test_experiments_differ_where_the_paper_rows_differ() -> None:
+    names = ("xu2017", "hecker2018", "maps_only", "segmask", "attention")
+    parts = {n: build_driving_model(compose_experiment(n, "tiny")).describe() for n in names}
+    assert parts["hecker2018"]["render"] == "tomtom"
+    assert not parts["maps_only"]["camera"] and parts["maps_only"]["semantic_map"]
+    assert parts["segmask"]["segmentation_masks"] and not parts["segmask"]["attention"]
+    assert parts["attention"]["attention"]
+    xu = build_driving_model(compose_experiment("xu2017", "tiny"))
+    assert xu.camera.out_dim == xu.camera.lstm_hidden  # h_t only, no z_I skip
+
+
+def test_feature_width_comes_from_config_and_is_checked() -> None:
+    net = build_driving_model(compose_experiment("attention", "tiny", ["model.net.feature_dim=20"]))
+    assert net(tiny_batch(feature_dim=20)).drivelet.shape == (B, 3, 2)
+    with pytest.raises(ValueError, match="20"):
+        net(tiny_batch(feature_dim=FEATURES))
+
+
+def test_promotion_vector_has_unit_norm_or_is_scaled_by_one_over_epsilon() -> None:
+    alpha = torch.randn(64, 19, generator=torch.Generator().manual_seed(0)) * 5
+    torch.testing.assert_close(promotion_vector(alpha).norm(dim=1), torch.ones(64))
+    just_above = alpha / alpha.norm(dim=1, keepdim=True) * 1e-18  # norm 10 x epsilon
+    torch.testing.assert_close(promotion_vector(just_above).norm(dim=1), torch.ones(64))
+    tiny = alpha * 1e-22  # norm ~ 1e-21, below epsilon = 1e-19
+    a = promotion_vector(tiny, eps=1e-19)
+    torch.testing.assert_close(a, tiny / 1e-19)
+    assert (a.norm(dim=1) < 1).all()
+    assert torch.equal(promotion_vector(torch.zeros(2, 19)), torch.zeros(2, 19))
+
+
+def test_map_attention_weighs_each_mask_by_its_class_weight() -> None:
+    attention = MapAttention(feature_dim=FEATURES, hidden_dim=64)
+    weights = attention(torch.randn(B, FEATURES), torch.randn(B, 64))
+    assert weights.shape == (B, 19)
+    torch.testing.assert_close(weights.norm(dim=1), torch.ones(B))
+    masks = torch.rand(B, 19, 5, 7)
+    promoted = attention.promote(weights, masks)
+    torch.testing.assert_close(promoted[1, 4], weights[1, 4] * masks[1, 4])
+
+
+def test_attention_reads_the_previous_lstm_state_step_by_step() -> None:
+    camera = FrontCamera(
+        encoder=lambda in_channels: ResNet18Encoder(in_channels, latent_dim=16),
+        masks=SegmentationMasks(load_segmentation(None)),
+        attention=MapAttention(FEATURES, hidden_dim=64),
+    ).eval()
+    assert camera.encoder.conv1.in_channels == 22
+    batch = tiny_batch()
+    out = camera(batch["camera"], batch["features"])
+    assert out.attention.shape == (B, K, 19)
+    # At t=0, h_(t-1) = 0: the weights depend on n_0 only; later steps on h too.
+    expected_first = camera.attention(batch["features"][:, 0], torch.zeros(B, 64))
+    torch.testing.assert_close(out.attention[:, 0], expected_first)
+    changed = batch["camera"].clone()
+    changed[:, 0] = 1 - changed[:, 0]  # a different first frame changes h_0 ...
+    out_changed = camera(changed, batch["features"])
+    torch.testing.assert_close(out_changed.attention[:, 0], out.attention[:, 0])
+    assert not torch.allclose(out_changed.attention[:, 1], out.attention[:, 1])  # ... so a_1
+
+
+def test_gan_step_updates_generator_and_discriminator() -> None:
+    module = build("humanlike")
+    assert not module.automatic_optimization
+    before_net, before_d = snapshot(module.net), snapshot(module.discriminator)
+    trainer = fit(module, [tiny_batch()], max_steps=1)
+    after_net, after_d = module.net.state_dict(), module.discriminator.state_dict()
+    assert all(not torch.equal(before_d[k], after_d[k]) for k in before_d)
+    control = [k for k in before_net if k.startswith("control.")]
+    assert all(not torch.equal(before_net[k], after_net[k]) for k in control)
+    for name in ("d_loss", "g_loss", "d_accuracy", "adversarial_loss", "loss"):
+        assert f"train/{name}_step" in trainer.callback_metrics
+    trainer.validate(module, DataLoader([tiny_batch(1)], batch_size=None), verbose=False)
+    assert 0 <= trainer.callback_metrics["val/d_accuracy"] <= 1
+
+
+@pytest.mark.parametrize("name", ["segmask", "full"])
+def test_frozen_segmentation_does_not_change_in_training(name: str) -> None:
+    module = build(name)
+    segmentation = module.net.camera.masks.network
+    before = snapshot(segmentation)  # parameters and batch-norm statistics
+    first_conv = module.net.camera.encoder.conv1.weight.detach().clone()
+    fit(module, [tiny_batch(0), tiny_batch(1)], max_steps=2)
+    after = segmentation.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    assert not segmentation.training and not any(p.requires_grad for p in segmentation.parameters())
+    assert not torch.equal(first_conv, module.net.camera.encoder.conv1.weight)  # it did train
+    optimised = {
+        id(p) for opt in module.trainer.optimizers for g in opt.param_groups for p in g["params"]
+    }
+    assert not optimised & {id(p) for p in segmentation.parameters()}
+
+
+def test_imitation_overfits_32_fixed_samples() -> None:
+    make_deterministic(0)
+    module = build("maps_only", "model.lr=3e-3")  # the cheapest model: no ResNet
+    batches = [tiny_batch(seed, batch_size=8) for seed in range(4)]  # 32 samples
+
+    def mean_loss() -> float:
+        with torch.no_grad():
+            return (
+                sum(float(module.net.compute_loss(b, module.net(b))["loss"]) for b in batches) / 4
+            )
+
+    initial = mean_loss()
+    fit(module, batches, max_epochs=20)
+    final = mean_loss()
+    assert final < 0.6 * initial, (initial, final)
+
+
+def test_validation_reports_mse_in_real_units() -> None:
+    stats = NormalisationStats(
+        steering_mean_deg=2.0, steering_std_deg=50.0, speed_mean_kmh=30.0, speed_std_kmh=10.0
+    )
+    module = build_lightning_module(compose_experiment("maps_only", "tiny"), stats=stats)
+    batch = tiny_batch()
+    trainer = Trainer(accelerator="cpu", logger=False, enable_progress_bar=False)
+    trainer.validate(module, DataLoader([batch], batch_size=None), verbose=False)
+    module.eval()
+    with torch.no_grad():
+        prediction = module(batch)
+    human = batch["target"][:, 0] * torch.tensor([50.0, 10.0]) + torch.tensor([2.0, 30.0])
+    steering_mse = ((prediction.steering_deg - human[:, 0]) ** 2).mean()
+    speed_mse = ((prediction.speed_kmh - human[:, 1]) ** 2).mean()
+    metrics = trainer.callback_metrics
+    torch.testing.assert_close(metrics["val/mse_steering_deg2"], steering_mse)
+    torch.testing.assert_close(metrics["val/mse_speed_kmh2"], speed_mse)
+    assert module.net.stats == stats
+    shards_layout = {
+        "steering_deg": {"mean": 2.0, "std": 50.0},
+        "speed_kmh": {"mean": 30, "std": 10},
+    }
+    assert NormalisationStats.from_normalisation(shards_layout) == stats
+
+
+def test_same_seed_same_model_and_gradients_and_attention_learns() -> None:
+    def run() -> tuple[torch.Tensor, torch.Tensor]:
+        make_deterministic(7)
+        net = build_driving_model(compose_experiment("attention", "tiny"))
+        loss = net.compute_loss(tiny_batch(), net(tiny_batch()))["loss"]
+        loss.backward()
+        assert net.camera.attention.mlp[0].weight.grad.abs().sum() > 0  # learns through PCM
+        return loss.detach(), net.camera.encoder.conv1.weight.grad
+
+    (loss_a, grad_a), (loss_b, grad_b) = run(), run()
+    assert torch.equal(loss_a, loss_b) and torch.equal(grad_a, grad_b)
+
+
+def test_imagenet_weights_load_from_a_local_file_into_a_22_channel_resnet(tmp_path: Path) -> None:
+    reference = torchvision.models.resnet18(weights=None)
+    torch.save(reference.state_dict(), tmp_path / "resnet18.pth")
+    encoder = ResNet18Encoder(in_channels=22, latent_dim=16, weights_path=tmp_path / "resnet18.pth")
+    torch.testing.assert_close(encoder.conv1.weight[:, :3], reference.conv1.weight)
+    assert not encoder.conv1.weight[:, 3:].any()  # masks start with zero filters
+    torch.testing.assert_close(
+        encoder.layer4[1].bn2.running_var, reference.layer4[1].bn2.running_var
+    )
+
+    alexnet = torchvision.models.alexnet(weights=None)
+    torch.save(alexnet.state_dict(), tmp_path / "alexnet.pth")
+    visual = VisualMapEncoder(latent_dim=8, weights_path=tmp_path / "alexnet.pth")
+    torch.testing.assert_close(visual.features[10].weight, alexnet.features[10].weight)
+    with pytest.raises(KeyError, match="do not fit"):
+        VisualMapEncoder(weights_path=tmp_path / "resnet18.pth")
+
+
+def test_an_encoder_pretrained_alone_loads_into_a_driving_model(tmp_path: Path) -> None:
+    module = EncoderPretrainModule(ResNet18Encoder(latent_dim=16), input_key="camera", lr=1e-3)
+    fit(module, [tiny_batch()], max_steps=1)
+    torch.save(module.encoder.state_dict(), tmp_path / "camera_encoder.pth")
+    reloaded = ResNet18Encoder(latent_dim=16, weights_path=tmp_path / "camera_encoder.pth")
+    for key, value in module.encoder.state_dict().items():
+        torch.testing.assert_close(reloaded.state_dict()[key], value)
+
+
+def test_discriminator_gives_one_logit_per_drivelet() -> None:
+    discriminator = DriveletDiscriminator()
+    logits = discriminator(tiny_batch()["target"])
+    assert logits.shape == (B,)
+    hidden = [m.out_features for m in discriminator.mlp if isinstance(m, torch.nn.Linear)]
+    assert hidden == [10, 10, 10, 1]
