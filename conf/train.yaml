@@ -2,6 +2,7 @@
 # experiments table. Without +experiment there is no model: the error lists the names.
 defaults:
   - size: embedded
+  - override hydra/job_logging: stdout   # no train.log file in the working directory
   - _self_
 
 data_dir: data/embedded
