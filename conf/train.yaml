@@ -22,6 +22,7 @@ trainer:
   enable_progress_bar: true
   num_sanity_val_steps: 0
   limit_val_batches: 200      # validation batches per epoch (the test split is the evaluation)
+  reload_dataloaders_every_n_epochs: 1   # the training stream is seeded per epoch
 
 mlflow:
   tracking_uri: sqlite:///mlflow.db   # MLflow 3 needs a database backend; `mlflow ui --backend-store-uri sqlite:///mlflow.db`

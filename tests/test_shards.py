@@ -176,6 +176,10 @@ def test_datamodule_batches_and_skips_a_truncated_shard(tmp_path: Path, caplog) 
     assert batch["here"].shape == (4, 3, 3, 18, 32)
     assert batch["features"].shape[:2] == (4, 3) and batch["target"].shape == (4, 3, 2)
     assert sum(1 for _ in module.train_dataloader()) == 3  # the stated epoch length
+    keys = [
+        [m["frame"] for b in module._loader("train", True, e) for m in b["meta"]] for e in (0, 0, 1)
+    ]
+    assert keys[0] == keys[1] != keys[2]  # seeded per epoch: same epoch, same samples
     test = list(module.test_dataloader())
     assert sum(len(b["meta"]) for b in test) == 52
     first = (tmp_path / "shards/test/shard-000000.tar").read_bytes()

@@ -166,17 +166,20 @@ class ShardDataModule(L.LightningDataModule):
     def _urls(self, split: str) -> list[str]:
         return [str(self.shards_dir / split / name) for name in self.stats["shards"][split]]
 
-    def _loader(self, split: str, train: bool) -> wds.WebLoader:
+    def _loader(self, split: str, train: bool, epoch: int = 0) -> wds.WebLoader:
         urls = self._urls(split)
         if not urls:
             raise ValueError(f"no {split} shards in {self.shards_dir}")
         if train:
             # Resampled shards: every rank and worker draws its own seeded shard stream
             # (the worker seed mixes in rank and worker id), so DDP needs no even split.
+            # The seed includes the epoch: each epoch draws new samples, and a run resumed
+            # at epoch e draws what an uninterrupted run draws there.
+            seed = self.seed * 1_000_003 + epoch
             stages = [
-                wds.ResampledShards(urls, seed=self.seed, deterministic=True),
+                wds.ResampledShards(urls, seed=seed, deterministic=True),
                 wds.tarfile_to_samples(handler=self.skips),
-                wds.shuffle(self.shuffle_buffer, seed=self.seed),
+                wds.shuffle(self.shuffle_buffer, seed=seed),
             ]
         else:  # every sample exactly once: shards split across ranks, then workers
             stages = [
@@ -203,7 +206,9 @@ class ShardDataModule(L.LightningDataModule):
         return images_to_float(batch)
 
     def train_dataloader(self) -> Iterator:
-        return self._loader("train", train=True)
+        """Built anew every epoch (``reload_dataloaders_every_n_epochs=1``) for its seed."""
+        epoch = self.trainer.current_epoch if self.trainer is not None else 0
+        return self._loader("train", train=True, epoch=epoch)
 
     def val_dataloader(self) -> Iterator:
         return self._loader("val", train=False)
