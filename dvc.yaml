@@ -38,6 +38,15 @@ stages:
       - data/${world}/matched
     outs:
       - data/${world}/annotated
+  segmentation:
+    cmd: semdrive segmentation world=${world}
+    deps:
+      - conf/segmentation.yaml
+      - conf/segmentation_size
+      - src/semdrive/perception
+      - data/${world}/recordings
+    outs:
+      - data/${world}/segmentation
   shards:
     cmd: semdrive shards data_dir=data/${world}
     deps:

@@ -65,6 +65,14 @@ def _features(args: argparse.Namespace) -> int:
     return 0
 
 
+def _segmentation(args: argparse.Namespace) -> int:
+    from semdrive.perception.train_segmentation import train_segmentation
+
+    metrics = train_segmentation(load_config("segmentation", args.overrides))
+    print(json.dumps({s: metrics[s]["mean_iou"] for s in ("val", "test") if s in metrics}))
+    return 0
+
+
 def _shards(args: argparse.Namespace) -> int:
     from semdrive.dataset.shards import shards_stage
 
@@ -105,6 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name, run, text in (
         ("matching", _matching, "stage: map-match every recorded route (conf/matching.yaml)"),
         ("features", _features, "stage: here* features and renders (conf/features.yaml)"),
+        ("segmentation", _segmentation, "stage: the segmentation network (conf/segmentation.yaml)"),
         ("shards", _shards, "stage: WebDataset shards of sequence samples (conf/shards.yaml)"),
     ):
         stage = sub.add_parser(name, help=text)
