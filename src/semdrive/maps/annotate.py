@@ -39,7 +39,14 @@ from semdrive.maps.features import (
     format_heading_list,
     read_roundabout_way_ids,
 )
-from semdrive.maps.matching import MapMatcher, MatcherConfig, MatchResult, MatchStatus, RowMatch
+from semdrive.maps.matching import (
+    MapMatcher,
+    MatcherConfig,
+    MatchResult,
+    RowMatch,
+    trace_arrays,
+    with_matched_columns,
+)
 from semdrive.maps.render import (
     HERE_STYLE,
     TOMTOM_STYLE,
@@ -60,9 +67,6 @@ log = logging.getLogger(__name__)
 #: Default delay of the TomTom-like render behind the cameras (s); the paper only says the phone
 #: app was "not always synchronized precisely", a second or so.
 TOMTOM_LAG_S = 1.2
-
-_LAT_COLUMNS = ("lat", "gpsLatitude")
-_LON_COLUMNS = ("lon", "gpsLongitude")
 
 
 @dataclass(frozen=True)
@@ -238,25 +242,10 @@ def annotate_frame(
     renders_prefix: str = "",
 ) -> pd.DataFrame:
     """Match one trace table and add the matched, ``here*`` and (optionally) render columns."""
-    lat_col = next((c for c in _LAT_COLUMNS if c in frame.columns), None)
-    lon_col = next((c for c in _LON_COLUMNS if c in frame.columns), None)
-    if "time" not in frame.columns or lat_col is None or lon_col is None:
-        raise ValueError(
-            "a GPS trace needs columns 'time', 'lat', 'lon' (or 'gpsLatitude', 'gpsLongitude'); "
-            f"got {list(frame.columns)}"
-        )
-    t = pd.to_numeric(frame["time"], errors="coerce").to_numpy(np.float64)
-    lat = pd.to_numeric(frame[lat_col], errors="coerce").to_numpy(np.float64)
-    lon = pd.to_numeric(frame[lon_col], errors="coerce").to_numpy(np.float64)
+    t, lat, lon = trace_arrays(frame)
     result, rows = matcher.match_held_fixes(t, lat, lon)
     track = RouteTrack.from_match(result, rows)
-    out = frame.reset_index(drop=True).copy()
-    have = rows.chain >= 0
-    out["matched_lat"] = rows.matched_lat
-    out["matched_lon"] = rows.matched_lon
-    out["osm_way_id"] = pd.array(np.where(have, rows.osm_way_id, 0), dtype="Int64")
-    out.loc[~have, "osm_way_id"] = pd.NA
-    out["match_status"] = [MatchStatus(s).name.lower() for s in rows.status]
+    out = with_matched_columns(frame, rows)
     out = _with_features(out, annotator.features(track))
     out.attrs["unmatched_rows"] = _count_unmatched(track, renders_prefix or "trace")
     if renders_dir is not None:

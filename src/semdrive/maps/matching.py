@@ -1158,13 +1158,11 @@ _LAT_COLUMNS = ("lat", "gpsLatitude")
 _LON_COLUMNS = ("lon", "gpsLongitude")
 
 
-def match_frame(matcher: MapMatcher, frame: pd.DataFrame) -> pd.DataFrame:
-    """Add ``matched_lat, matched_lon, osm_way_id, match_status`` to a trace table.
+def trace_arrays(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``time`` (s), latitude and longitude of a trace table as float arrays (NaN where bad).
 
-    The table needs ``time`` (s) and ``lat``/``lon`` (or the Drive360 ``gpsLatitude``/
-    ``gpsLongitude``). Consecutive rows holding the same fix are matched once and every row is
-    interpolated by its own time, so 1 Hz traces and 10 Hz held-fix recordings both work. Other
-    columns are kept; the matched columns are empty (NaN / <NA>) where a row is unmatched.
+    The table needs ``time`` and ``lat``/``lon`` (or the Drive360 ``gpsLatitude``/
+    ``gpsLongitude``).
     """
     lat_col = next((c for c in _LAT_COLUMNS if c in frame.columns), None)
     lon_col = next((c for c in _LON_COLUMNS if c in frame.columns), None)
@@ -1173,18 +1171,34 @@ def match_frame(matcher: MapMatcher, frame: pd.DataFrame) -> pd.DataFrame:
             "a GPS trace needs columns 'time', 'lat', 'lon' (or 'gpsLatitude', 'gpsLongitude'); "
             f"got {list(frame.columns)}"
         )
-    t = pd.to_numeric(frame["time"], errors="coerce").to_numpy(np.float64)
-    lat = pd.to_numeric(frame[lat_col], errors="coerce").to_numpy(np.float64)
-    lon = pd.to_numeric(frame[lon_col], errors="coerce").to_numpy(np.float64)
-    _, rows = matcher.match_held_fixes(t, lat, lon)
-    out = frame.copy()
+    return tuple(  # type: ignore[return-value]
+        pd.to_numeric(frame[c], errors="coerce").to_numpy(np.float64)
+        for c in ("time", lat_col, lon_col)
+    )
+
+
+def with_matched_columns(frame: pd.DataFrame, rows: RowMatch) -> pd.DataFrame:
+    """A copy of ``frame`` with ``matched_lat, matched_lon, osm_way_id, match_status`` added
+    (empty, NaN / <NA>, where a row is unmatched)."""
+    out = frame.reset_index(drop=True).copy()
     have = rows.chain >= 0
-    out["matched_lat"] = rows.matched_lat
-    out["matched_lon"] = rows.matched_lon
+    out["matched_lat"] = np.where(have, rows.matched_lat, np.nan)
+    out["matched_lon"] = np.where(have, rows.matched_lon, np.nan)
     out["osm_way_id"] = pd.array(np.where(have, rows.osm_way_id, 0), dtype="Int64")
     out.loc[~have, "osm_way_id"] = pd.NA
     out["match_status"] = [MatchStatus(s).name.lower() for s in rows.status]
     return out
+
+
+def match_frame(matcher: MapMatcher, frame: pd.DataFrame) -> pd.DataFrame:
+    """Add the matched columns (:func:`with_matched_columns`) to a trace table.
+
+    Consecutive rows holding the same fix are matched once and every row is interpolated by
+    its own time, so 1 Hz traces and 10 Hz held-fix recordings both work. Other columns are
+    kept.
+    """
+    _, rows = matcher.match_held_fixes(*trace_arrays(frame))
+    return with_matched_columns(frame, rows)
 
 
 def match_csv(

@@ -26,7 +26,7 @@ import pandas as pd
 
 from semdrive.io import atomic_dir, write_csv, write_json
 from semdrive.maps.annotate import AnnotateConfig, annotate_recording, to_csv_frame
-from semdrive.maps.matching import MapMatcher, MatcherConfig, MatchStatus
+from semdrive.maps.matching import MapMatcher, MatcherConfig, with_matched_columns
 from semdrive.maps.render import RenderConfig
 from semdrive.maps.roadmap import RoadMap
 from semdrive.maps.route import RouteTrack
@@ -84,13 +84,8 @@ def match_recordings(
                 stationary=(table["canSpeed"] < STANDING_KMH).to_numpy(),
             )
             match_s = time.perf_counter() - started
-            out = table.loc[:, [c for c in MATCHED_COLUMNS if c in table]].copy()
+            out = with_matched_columns(table, rows)
             have = rows.chain >= 0
-            out["matched_lat"] = np.where(have, rows.matched_lat, np.nan)
-            out["matched_lon"] = np.where(have, rows.matched_lon, np.nan)
-            out["osm_way_id"] = pd.array(np.where(have, rows.osm_way_id, 0), dtype="Int64")
-            out.loc[~have, "osm_way_id"] = pd.NA
-            out["match_status"] = [MatchStatus(s).name.lower() for s in rows.status]
             out["chain"] = rows.chain
             out["route_position_m"] = rows.route_position_m
             name = route_dir.name
