@@ -102,3 +102,18 @@ def test_unknown_or_missing_experiment_lists_the_valid_names(tiny_shards: Path, 
         cfg = compose("train", [f"data_dir={tiny_shards}", "size=tiny"])
     with pytest.raises(ValueError, match="attention"):
         prepare(cfg)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "experiment",
+    ["xu2017", "hecker2018", "camera", "render", "maps_only", "semantic", "segmask",
+     "attention", "humanlike", "full"],
+)  # fmt: skip
+def test_every_experiment_runs_one_fast_dev_run_batch(
+    tiny_shards: Path, tmp_path: Path, experiment: str
+) -> None:
+    from semdrive.training.run import train
+
+    metrics = train(_train_cfg(tiny_shards, tmp_path, experiment, "fast_dev_run=true"))
+    assert metrics and all(v == v for v in metrics.values())  # ran, and nothing is NaN
