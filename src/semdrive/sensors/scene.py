@@ -577,6 +577,15 @@ def _concat_ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
     return rep + np.arange(total, dtype=np.int64)
 
 
+def _lane_polygons(centre_lines: Sequence[np.ndarray], widths_m: Sequence[float]) -> list:
+    """Lane surfaces: centre lines buffered by half their width, flat ends, mitred joins."""
+    lines = np.array([shapely.LineString(p) for p in centre_lines], dtype=object)
+    polygons = shapely.buffer(
+        lines, np.asarray(widths_m) / 2, cap_style="flat", join_style="mitre", mitre_limit=3.0
+    )
+    return polygons.tolist()
+
+
 def _polygon(outer: np.ndarray, inners: Sequence[np.ndarray] = ()) -> shapely.Geometry | None:
     if len(outer) < 3:
         return None
@@ -832,28 +841,12 @@ class _SceneBuilder:
             p = _polygon(shape)
             if p is not None:
                 self.ground[layer].append(p)
-        if road_lines:
-            lines = [shapely.LineString(p) for p in road_lines]
-            self.ground["road"].extend(
-                shapely.buffer(
-                    np.array(lines, dtype=object),
-                    np.array(road_w) / 2,
-                    cap_style="flat",
-                    join_style="mitre",
-                    mitre_limit=3.0,
-                ).tolist()
-            )
-        if side_lines:
-            lines = [shapely.LineString(p) for p in side_lines]
-            self.ground["sidewalk"].extend(
-                shapely.buffer(
-                    np.array(lines, dtype=object),
-                    np.array(side_w) / 2,
-                    cap_style="flat",
-                    join_style="mitre",
-                    mitre_limit=3.0,
-                ).tolist()
-            )
+        for layer, centre_lines, widths in (
+            ("road", road_lines, road_w),
+            ("sidewalk", side_lines, side_w),
+        ):
+            if centre_lines:
+                self.ground[layer].extend(_lane_polygons(centre_lines, widths))
         if solid_lines:
             lines = [shapely.LineString(p) for p in solid_lines if len(p) >= 2]
             self.ground["marking"].extend(
