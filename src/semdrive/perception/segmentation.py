@@ -572,7 +572,7 @@ class SegmentationModule(L.LightningModule):
         self.warmup_fraction = warmup_fraction
         self.register_buffer("class_weights", weights, persistent=False)
         self.val_iou = MulticlassJaccardIndex(
-            num_classes=net.num_classes, average=None, ignore_index=VOID
+            num_classes=net.num_classes, average=None, ignore_index=VOID, validate_args=False
         )
         self.history: list[dict[str, float]] = []
         self._epoch_losses: list[float] = []
@@ -646,9 +646,10 @@ def evaluate_segmentation(
     """
     was_training = net.training
     net.eval()
-    metric = MulticlassJaccardIndex(num_classes=NUM_CLASSES, average=None, ignore_index=VOID).to(
-        device
-    )
+    # Predictions are argmaxes and labels are cleaned by read_frame: no need to validate them.
+    metric = MulticlassJaccardIndex(
+        num_classes=NUM_CLASSES, average=None, ignore_index=VOID, validate_args=False
+    ).to(device)
     loader = DataLoader(frames, batch_size=batch_size, shuffle=False)
     with torch.no_grad():
         for rgb, labels in loader:
