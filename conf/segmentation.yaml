@@ -34,7 +34,7 @@ train:
   lr: 2.0e-3                # AdamW, one-cycle schedule
   weight_decay: 1.0e-4
   warmup_fraction: 0.1
-  class_weights: none       # none | log_inverse (ENet's 1 / ln(1.02 + p))
+  class_weights: log_inverse  # none | log_inverse (ENet: 1 / ln(1.02 + p)); lifts person, pole, light
   flip_p: 0.5
   colour_jitter: 0.2        # brightness, contrast, saturation: factors in [1 - j, 1 + j]
   bn_momentum: 0.1          # BatchNorm momentum (torchvision's MobileNetV3 default 0.01 is too slow)

@@ -25,11 +25,12 @@ Pieces, each usable alone:
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import pickle
 import re
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -597,11 +598,13 @@ class SegmentationModule(L.LightningModule):
         rgb, labels = batch
         logits = self.net(to_float_rgb(rgb))
         self.log("val/loss", self.loss(logits, labels), batch_size=rgb.shape[0])
-        self.val_iou.update(logits.argmax(1), labels)
+        with native_bincount():
+            self.val_iou.update(logits.argmax(1), labels)
 
     def on_validation_epoch_end(self) -> None:
         present = self.val_iou.confmat.sum(1) > 0
-        iou = self.val_iou.compute()
+        with native_bincount():
+            iou = self.val_iou.compute()
         self.val_iou.reset()
         if present.any() and not self.trainer.sanity_checking:
             self.log("val/mean_iou", iou[present].mean())
@@ -631,6 +634,23 @@ class SegmentationModule(L.LightningModule):
 # --------------------------------------------------------------------------- evaluation
 
 
+@contextlib.contextmanager
+def native_bincount() -> Iterator[None]:
+    """Let torchmetrics count with ``torch.bincount`` even in deterministic mode.
+
+    In deterministic mode torchmetrics swaps bincount for a (pixels x classes^2) comparison:
+    1.3 GB and several times slower for a batch of 32 frames at 160x90. Counting integers
+    gives the same result in any order, so the native kernel changes nothing.
+    """
+    enabled = torch.are_deterministic_algorithms_enabled()
+    warn_only = torch.is_deterministic_algorithms_warn_only_enabled()
+    torch.use_deterministic_algorithms(False)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(enabled, warn_only=warn_only)
+
+
 def evaluate_segmentation(
     net: nn.Module,
     frames: Dataset[tuple[Tensor, Tensor]],
@@ -654,7 +674,8 @@ def evaluate_segmentation(
     with torch.no_grad():
         for rgb, labels in loader:
             logits = net(to_float_rgb(rgb.to(device)))
-            metric.update(logits.argmax(1), labels.to(device))
+            with native_bincount():
+                metric.update(logits.argmax(1), labels.to(device))
     iou = metric.compute().cpu()
     confusion = metric.confmat.cpu().double()
     net.train(was_training)

@@ -197,6 +197,7 @@ def train_segmentation(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     epochs = int(cfg.train.epochs)
     previous_threads = torch.get_num_threads()
     previous_deterministic = torch.are_deterministic_algorithms_enabled()
+    previous_warn_only = torch.is_deterministic_algorithms_warn_only_enabled()
     if cfg.train.get("num_threads"):
         torch.set_num_threads(int(cfg.train.num_threads))
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
@@ -258,4 +259,4 @@ def train_segmentation(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
         return metrics
     finally:
         torch.set_num_threads(previous_threads)
-        torch.use_deterministic_algorithms(previous_deterministic)
+        torch.use_deterministic_algorithms(previous_deterministic, warn_only=previous_warn_only)
