@@ -11,6 +11,7 @@ stages:
       - src/semdrive/recording/writer.py
       - src/semdrive/recording/schema.py
       - src/semdrive/io.py
+      - ${world_input}
     outs:
       - data/${world}/maps
       - data/${world}/world:
@@ -52,7 +53,10 @@ stages:
     deps:
       - conf/shards.yaml
       - conf/subsets
-      - src/semdrive/dataset
+      - src/semdrive/dataset/encoding.py
+      - src/semdrive/dataset/samples.py
+      - src/semdrive/dataset/shards.py
+      - src/semdrive/recording/reader.py
       - data/${world}/recordings
       - data/${world}/annotated
     outs:
