@@ -1,5 +1,5 @@
 # The semdrive pipeline (DESIGN.md, "The pipeline"). `dvc repro` runs it on the
-# embedded world; stages are added issue by issue.
+# embedded world (params.yaml).
 stages:
   simulate:
     cmd: semdrive simulate world=${world} out_dir=data/${world}
@@ -61,3 +61,85 @@ stages:
       - data/${world}/annotated
     outs:
       - data/${world}/shards
+  train:
+    foreach: ${experiments}
+    do:
+      cmd: >-
+        python src/train.py +experiment=${item} size=${size} data_dir=data/${world}
+        checkpoint_dir=checkpoints/${world}/${item}
+      deps:
+        - src/train.py
+        - conf/train.yaml
+        - conf/experiment/${item}.yaml
+        - conf/model
+        - conf/size/${size}.yaml
+        - src/semdrive/models
+        - src/semdrive/training
+        - src/semdrive/dataset/datamodule.py
+        - src/semdrive/perception/segmentation.py
+        - data/${world}/shards
+        - data/${world}/segmentation
+      outs:
+        - checkpoints/${world}/${item}
+  clusters:
+    cmd: semdrive clusters data_dir=data/${world}
+    deps:
+      - conf/clusters.yaml
+      - src/semdrive/evaluation/drivelets.py
+      - src/semdrive/evaluation/run.py
+      - data/${world}/shards
+    outs:
+      - data/${world}/evaluation/drivelet_clusters.json
+  evaluate:
+    foreach: ${experiments}
+    do:
+      cmd: >-
+        python src/evaluate.py +experiment=${item} size=${size} data_dir=data/${world}
+        checkpoint_dir=checkpoints/${world}/${item}
+      deps:
+        - src/evaluate.py
+        - conf/evaluate.yaml
+        - src/semdrive/evaluation
+        - data/${world}/shards
+        - data/${world}/evaluation/drivelet_clusters.json
+        - checkpoints/${world}/${item}
+      outs:
+        - data/${world}/evaluation/${item}/predictions.parquet
+        - data/${world}/evaluation/${item}/evaluation.json:
+            cache: false
+      metrics:
+        - data/${world}/evaluation/${item}/metrics.json:
+            cache: false
+  ablation:
+    cmd: semdrive ablation data_dir=data/${world} training_size=${size}
+    deps:
+      - conf/ablation.yaml
+      - conf/evaluate.yaml
+      - conf/train.yaml
+      - conf/experiment/semantic_only.yaml
+      - src/semdrive/evaluation
+      - src/semdrive/models
+      - src/semdrive/training
+      - src/semdrive/dataset/datamodule.py
+      - data/${world}/shards
+      - data/${world}/evaluation/drivelet_clusters.json
+    outs:
+      - data/${world}/ablation
+  report:
+    cmd: semdrive report data_dir=data/${world} training_size=${size} out_dir=reports/${world}
+    deps:
+      - conf/report.yaml
+      - src/semdrive/evaluation/report.py
+      - data/${world}/evaluation
+      - data/${world}/ablation
+    outs:
+      - reports/${world}/results.csv:
+          cache: false
+      - reports/${world}/results.md:
+          cache: false
+      - reports/${world}/tolerance_bands.png:
+          cache: false
+      - reports/${world}/test_chapter.png:
+          cache: false
+      - reports/${world}/attention_traffic_light.png:
+          cache: false

@@ -4,3 +4,7 @@ world: embedded
 # What the simulate stage reads besides conf/: the world configs for a simulated world, or
 # your own Drive360 copy (tracked by data/drive360_source.dvc, see the README).
 world_input: conf/world
+# Training size (conf/size/) and the experiments that `dvc repro` trains and evaluates.
+size: embedded
+experiments: [camera, render, maps_only, semantic, segmask, attention, humanlike, full,
+  xu2017, hecker2018]

@@ -10,6 +10,7 @@ data:
   shards_dir: ${data_dir}/shards
   num_workers: 2              # loader workers decode single-threaded (see datamodule docs)
   shuffle_buffer: 1000
+  drop_feature_groups: []     # feature-group ablation: groups 1-6 of Table I read as zeros
 segmentation_checkpoint: ${data_dir}/segmentation/model.pt   # for segmask/attention/full
 
 trainer:
@@ -21,12 +22,14 @@ trainer:
   deterministic: true
   enable_progress_bar: true
   num_sanity_val_steps: 0
-  limit_val_batches: 200      # validation batches per epoch (the test split is the evaluation)
+  limit_val_batches: ${size.val_batches_per_epoch}   # the test split is the evaluation
   reload_dataloaders_every_n_epochs: 1   # the training stream is seeded per epoch
 
 mlflow:
   tracking_uri: sqlite:///mlflow.db   # MLflow 3 needs a database backend; `mlflow ui --backend-store-uri sqlite:///mlflow.db`
   experiment_name: semdrive
+  run_name: null              # default: the experiment's name
+  tags: {}                    # extra run tags, e.g. the ablation's dropped group
 
 checkpoint_dir: checkpoints/${experiment.name}
 ckpt_path: null               # last = resume from checkpoint_dir/last.ckpt (a killed run)

@@ -52,6 +52,7 @@ PAPER_EXPERIMENTS = {
     "humanlike": "7",
     "full": "8",
 }
+EXPERIMENTS = {**PAPER_EXPERIMENTS, "semantic_only": "-"}  # + the ablation's model
 ATTENDING = {"attention", "full"}
 HUMAN_LIKE = {"humanlike", "full"}
 B, K, FEATURES = 2, 2, 37  # tiny size: 64x36 camera, 48x48 renders (conf/size/tiny.yaml)
@@ -106,15 +107,15 @@ def no_downloads(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(torchvision.models.WeightsEnum, "get_state_dict", refuse)
 
 
-def test_the_ten_experiments_exist_with_their_paper_ids() -> None:
-    assert set(available_experiments()) == set(PAPER_EXPERIMENTS)
-    for name, paper_id in PAPER_EXPERIMENTS.items():
+def test_the_experiments_exist_with_their_paper_ids() -> None:
+    assert set(available_experiments()) == set(EXPERIMENTS)
+    for name, paper_id in EXPERIMENTS.items():
         assert compose_experiment(name, size="tiny").experiment.paper_model_id == paper_id
     with pytest.raises(ValueError, match="available: attention"):
         check_experiment("attenion")
 
 
-@pytest.mark.parametrize("name", sorted(PAPER_EXPERIMENTS))
+@pytest.mark.parametrize("name", sorted(EXPERIMENTS))
 def test_every_experiment_predicts_drivelets(name: str, no_downloads: None) -> None:
     module = build(name)
     assert isinstance(module, HumanLikeModule if name in HUMAN_LIKE else ImitationModule)

@@ -117,3 +117,122 @@ def test_every_experiment_runs_one_fast_dev_run_batch(
 
     metrics = train(_train_cfg(tiny_shards, tmp_path, experiment, "fast_dev_run=true"))
     assert metrics and all(v == v for v in metrics.values())  # ran, and nothing is NaN
+
+
+@pytest.fixture(scope="module")
+def evaluated(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """camera and attention trained, the drivelet clusters fitted, both models evaluated."""
+    from semdrive.evaluation.run import evaluate, fit_clusters
+    from semdrive.training.run import train
+
+    tmp = tmp_path_factory.mktemp("evaluated")
+    clusters = tmp / "clusters.json"
+    info = fit_clusters(
+        load_config(
+            "clusters",
+            [f"data_dir={tiny_shards}", "every_n_frames=2", "n_clusters=4", f"out_file={clusters}"],
+        )
+    )
+    metrics = {}
+    for experiment in ("camera", "attention"):
+        train(_train_cfg(tiny_shards, tmp, experiment))
+        cfg = _train_cfg(tiny_shards, tmp, experiment)  # the same overrides, evaluate.yaml
+        overrides = [
+            *[f"{k}={v}" for k, v in {
+                "+experiment": experiment, "size": "tiny", "data_dir": tiny_shards,
+                "data.num_workers": 0, "mlflow.tracking_uri": cfg.mlflow.tracking_uri,
+                "checkpoint_dir": tmp / experiment, "data.test_every_n_frames": 2,
+                "evaluation.clusters": clusters, "evaluation.out_dir": tmp / "eval" / experiment,
+            }.items()]
+        ]  # fmt: skip
+        metrics[experiment] = evaluate(load_config("evaluate", overrides))
+    return {
+        "dir": tmp,
+        "metrics": metrics,
+        "clusters": info,
+        "tracking_uri": cfg.mlflow.tracking_uri,
+    }
+
+
+@pytest.mark.slow
+def test_evaluate_scores_subsets_and_logs_them_to_the_training_run(
+    tiny_shards: Path, evaluated: dict
+) -> None:
+    stats = json.loads((tiny_shards / "shards" / "stats.json").read_text())
+    assert evaluated["clusters"]["drivelets"] > 4
+    for experiment, metrics in evaluated["metrics"].items():
+        table = pd.read_parquet(evaluated["dir"] / "eval" / experiment / "predictions.parquet")
+        # one sample in two of the test split, every subset counted from the table
+        assert (
+            len(table)
+            == metrics["S"]["samples"]
+            == pytest.approx(stats["samples"]["test"] / 2, abs=3)
+        )
+        for subset in ("A", "B", "C"):
+            assert metrics[subset]["samples"] == int(table[f"in_{subset}"].sum())
+        assert metrics["S"]["A_v_kmh2"] == pytest.approx(
+            ((table.pred_speed_kmh_1s - table.human_speed_kmh_1s) ** 2).mean()
+        )
+        assert 0 <= metrics["S"]["H_percent"] <= 100
+        assert (table.filter(like="attention_").shape[1] == 19) == (experiment == "attention")
+        written = json.loads((evaluated["dir"] / "eval" / experiment / "metrics.json").read_text())
+        assert written == json.loads(json.dumps(metrics))
+        run_id = (evaluated["dir"] / experiment / "mlflow_run_id.txt").read_text().strip()
+        mlflow.set_tracking_uri(evaluated["tracking_uri"])
+        logged = mlflow.get_run(run_id).data.metrics
+        assert logged["test/S/A_v_kmh2"] == pytest.approx(metrics["S"]["A_v_kmh2"])
+        assert logged["test/S/samples"] == len(table)
+
+
+@pytest.mark.slow
+def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated: dict) -> None:
+    from semdrive.evaluation.report import build_report
+
+    out = evaluated["dir"] / "report"
+    build_report(
+        load_config(
+            "report",
+            [
+                f"data_dir={tiny_shards}",
+                "training_size=tiny",
+                f"out_dir={out}",
+                f"evaluation_dir={evaluated['dir'] / 'eval'}",
+                f"mlflow.tracking_uri={evaluated['tracking_uri']}",
+            ],
+        )
+    )
+    table = pd.read_csv(out / "results.csv")
+    assert list(table.Model) == ["camera", "attention"]  # conf/report.yaml's order
+    camera = table.set_index("Model").loc["camera"]
+    assert camera["S A_v ↓"] == pytest.approx(evaluated["metrics"]["camera"]["S"]["A_v_kmh2"])
+    assert table.set_index("Model").loc["attention", "Attention"] == "✓"
+    markdown = (out / "results.md").read_text()
+    assert "| camera | 1 | ✓ |" in markdown
+    for figure in ("tolerance_bands.png", "test_chapter.png", "attention_traffic_light.png"):
+        assert (out / figure).stat().st_size > 5_000  # a drawn PNG, not an empty file
+
+
+@pytest.mark.slow
+def test_ablation_ranks_the_six_feature_groups(tiny_shards: Path, evaluated: dict) -> None:
+    from semdrive.evaluation.ablation import run_ablation
+
+    out = evaluated["dir"] / "ablation"
+    cfg = load_config(
+        "ablation", [f"data_dir={tiny_shards}", "training_size=tiny", f"out_dir={out}"]
+    )
+    cfg.overrides = [
+        "data.num_workers=0",
+        "trainer.limit_val_batches=1",
+        f"mlflow.tracking_uri={evaluated['tracking_uri']}",
+    ]
+    cfg.evaluate_overrides = [
+        "data.test_every_n_frames=2",
+        f"evaluation.clusters={evaluated['dir']}/clusters.json",
+    ]
+    summary = run_ablation(cfg)
+    for signal in ("steering", "speed"):
+        assert sorted(r["group"] for r in summary["ranking"][signal]) == [1, 2, 3, 4, 5, 6]
+        increases = [r["increase"] for r in summary["ranking"][signal]]
+        assert increases == sorted(increases, reverse=True)
+    assert json.loads((out / "ablation.json").read_text())["ranking_text"]
+    assert summary["runs"]["drop_3"]["dropped_group"] == 3

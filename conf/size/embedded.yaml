@@ -11,5 +11,9 @@ camera_latent: 256     # width of z_I (ResNet18's 512 pooled features, projected
 map_latent: 128        # width of z_M
 map_pool: 2            # AlexNet feature cells kept per side
 batch_size: 8
-epochs: 6
-train_batches_per_epoch: 500  # 4000 sequences: ~5 min per epoch (camera), ~9 min (attention)
+epochs: 3
+# 3 x 1200 sequences: ~5 min (camera) to ~10 min (attention) per model, so that `dvc repro`
+# of all ten models fits in about two hours on 2 cores. Results at this budget are those of
+# briefly trained models: see the README's results section.
+train_batches_per_epoch: 150
+val_batches_per_epoch: 25    # validation batches per epoch

@@ -11,3 +11,4 @@ map_pool: 6            # AlexNet's native 6x6 feature grid
 batch_size: 8
 epochs: 3
 train_batches_per_epoch: null  # a whole pass over the training split
+val_batches_per_epoch: 200    # validation batches per epoch

@@ -10,3 +10,4 @@ map_pool: 1
 batch_size: 2
 epochs: 1
 train_batches_per_epoch: 4
+val_batches_per_epoch: 2    # validation batches per epoch

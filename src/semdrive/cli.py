@@ -81,6 +81,27 @@ def _shards(args: argparse.Namespace) -> int:
     return 0
 
 
+def _clusters(args: argparse.Namespace) -> int:
+    from semdrive.evaluation.run import fit_clusters
+
+    print(json.dumps(fit_clusters(load_config("clusters", args.overrides))))
+    return 0
+
+
+def _ablation(args: argparse.Namespace) -> int:
+    from semdrive.evaluation.ablation import run_ablation
+
+    print(json.dumps(run_ablation(load_config("ablation", args.overrides))["ranking_text"]))
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from semdrive.evaluation.report import build_report
+
+    print(json.dumps(build_report(load_config("report", args.overrides))["written"]))
+    return 0
+
+
 def _annotate(args: argparse.Namespace) -> int:
     from semdrive.maps.annotate import annotate_csv
 
@@ -115,6 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
         ("features", _features, "stage: here* features and renders (conf/features.yaml)"),
         ("segmentation", _segmentation, "stage: the segmentation network (conf/segmentation.yaml)"),
         ("shards", _shards, "stage: WebDataset shards of sequence samples (conf/shards.yaml)"),
+        ("clusters", _clusters, "stage: human drivelet clusters for H (conf/clusters.yaml)"),
+        ("ablation", _ablation, "stage: feature-group ablation (conf/ablation.yaml)"),
+        ("report", _report, "stage: Table II and figures from MLflow (conf/report.yaml)"),
     ):
         stage = sub.add_parser(name, help=text)
         stage.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. data_dir=data/tiny")

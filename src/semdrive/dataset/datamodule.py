@@ -77,8 +77,12 @@ class SampleDecoder:
         camera_size: tuple[int, int] | None = None,
         render_size: tuple[int, int] | None = None,
         renders: tuple[str, ...] = ("here", "tomtom"),
+        camera: bool = True,
+        dropped_feature_columns: tuple[int, ...] = (),
     ) -> None:
         self.history = history
+        self.camera = camera
+        self.dropped_feature_columns = list(dropped_feature_columns)
         self.camera_size = tuple(camera_size) if camera_size else None
         self.render_size = tuple(render_size) if render_size else None
         self.renders = renders
@@ -88,23 +92,35 @@ class SampleDecoder:
 
     def __call__(self, sample: Mapping[str, Any]) -> dict[str, Any]:
         k_range = range(self.history)
-        out: dict[str, Any] = {
-            "camera": torch.stack(
+        out: dict[str, Any] = {}
+        if self.camera:
+            out["camera"] = torch.stack(
                 [_image(sample[f"cam.{k}.jpg"], self.camera_size) for k in k_range]
             )
-        }
         for render in self.renders:
             if f"{render}.0.png" in sample:
                 out[render] = torch.stack(
                     [_image(sample[f"{render}.{k}.png"], self.render_size) for k in k_range]
                 )
         out["features"] = torch.from_numpy(np.load(io.BytesIO(sample["feat.npy"])))
+        if self.dropped_feature_columns:  # feature-group ablation: the group carries nothing
+            out["features"][:, self.dropped_feature_columns] = 0.0
         target = torch.from_numpy(np.load(io.BytesIO(sample["target.npy"])))
         out["target_raw"] = target
         out["target"] = (target - self.mean) / self.std
         meta = sample["meta.json"]
         out["meta"] = json.loads(meta.decode() if isinstance(meta, bytes) else meta)
         return out
+
+
+class FrameStep:
+    """Keeps samples whose frame number (the key's last field) is a multiple of ``n``."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+
+    def __call__(self, sample: Mapping[str, Any]) -> bool:
+        return int(str(sample["__key__"]).rsplit("-", 1)[1]) % self.n == 0
 
 
 def collate(samples: list[dict[str, Any]]) -> dict[str, Any]:
@@ -142,7 +158,10 @@ class ShardDataModule(L.LightningDataModule):
         camera_size: tuple[int, int] | None = None,
         render_size: tuple[int, int] | None = None,
         renders: tuple[str, ...] = ("here", "tomtom"),
+        camera: bool = True,
         seed: int = 0,
+        test_every_n_frames: int = 1,
+        drop_feature_groups: tuple[int, ...] = (),
     ) -> None:
         super().__init__()
         self.shards_dir = Path(shards_dir)
@@ -151,6 +170,9 @@ class ShardDataModule(L.LightningDataModule):
         self.shuffle_buffer = shuffle_buffer
         self.train_batches_per_epoch = train_batches_per_epoch
         self.seed = seed
+        if test_every_n_frames < 1:
+            raise ValueError(f"test_every_n_frames must be >= 1, not {test_every_n_frames}")
+        self.test_every_n_frames = test_every_n_frames
         stats_path = self.shards_dir / "stats.json"
         if not stats_path.is_file():
             raise FileNotFoundError(f"{stats_path} not found: run the shards stage first")
@@ -158,15 +180,23 @@ class ShardDataModule(L.LightningDataModule):
         self.normalisation = self.stats["normalisation"]
         self.history = int(self.stats["spec"]["history"])
         self.feature_dim = len(self.stats["features"]["names"])
+        groups = list(self.stats["features"]["groups"])
+        unknown = sorted(set(drop_feature_groups) - set(groups))
+        if unknown:
+            raise ValueError(f"no feature groups {unknown}; the shards have {sorted(set(groups))}")
+        dropped = tuple(i for i, g in enumerate(groups) if g in set(drop_feature_groups))
         self.decoder = SampleDecoder(
-            self.normalisation, self.history, camera_size, render_size, tuple(renders)
-        )
+            self.normalisation, self.history, camera_size, render_size, tuple(renders), camera,
+            dropped,
+        )  # fmt: skip
         self.skips = SkipCounter()
 
     def _urls(self, split: str) -> list[str]:
         return [str(self.shards_dir / split / name) for name in self.stats["shards"][split]]
 
-    def _loader(self, split: str, train: bool, epoch: int = 0) -> wds.WebLoader:
+    def _loader(
+        self, split: str, train: bool, epoch: int = 0, every_n_frames: int = 1
+    ) -> wds.WebLoader:
         urls = self._urls(split)
         if not urls:
             raise ValueError(f"no {split} shards in {self.shards_dir}")
@@ -188,6 +218,8 @@ class ShardDataModule(L.LightningDataModule):
                 wds.split_by_worker,
                 wds.tarfile_to_samples(handler=self.skips),
             ]
+            if every_n_frames > 1:  # chosen by key, before any image is decoded
+                stages.append(wds.select(FrameStep(every_n_frames)))
         pipeline = wds.DataPipeline(
             *stages,
             wds.map(self.decoder, handler=self.skips),
@@ -214,4 +246,5 @@ class ShardDataModule(L.LightningDataModule):
         return self._loader("val", train=False)
 
     def test_dataloader(self) -> Iterator:
-        return self._loader("test", train=False)
+        """Every ``test_every_n_frames``-th frame of the test split (1: all of them)."""
+        return self._loader("test", train=False, every_n_frames=self.test_every_n_frames)

@@ -44,7 +44,9 @@ def _flat_params(cfg: DictConfig) -> dict[str, Any]:
 
 
 def datamodule_for(cfg: DictConfig) -> ShardDataModule:
-    size = cfg.size
+    """The shards' DataModule, decoding only the inputs the experiment's model reads."""
+    size, net = cfg.size, cfg.model.net
+    renders = (str(net.render_key),) if net.get("visual_map") is not None else ()
     return ShardDataModule(
         cfg.data.shards_dir,
         batch_size=int(size.batch_size),
@@ -53,7 +55,11 @@ def datamodule_for(cfg: DictConfig) -> ShardDataModule:
         train_batches_per_epoch=int(size.train_batches_per_epoch),
         camera_size=(int(size.image_width), int(size.image_height)),
         render_size=(int(size.map_size), int(size.map_size)),
+        renders=renders,
+        camera=net.get("camera") is not None,
         seed=int(cfg.seed),
+        test_every_n_frames=int(cfg.data.get("test_every_n_frames", 1)),
+        drop_feature_groups=tuple(int(g) for g in cfg.data.get("drop_feature_groups", ())),
     )
 
 
@@ -96,12 +102,14 @@ def train(cfg: DictConfig) -> dict[str, float]:
     logger = MLFlowLogger(
         experiment_name=cfg.mlflow.experiment_name,
         tracking_uri=cfg.mlflow.tracking_uri,
-        run_name=cfg.experiment.name,
+        run_name=cfg.mlflow.get("run_name") or cfg.experiment.name,
         run_id=run_id_file.read_text().strip() if resume and run_id_file.is_file() else None,
         tags={
             "experiment": cfg.experiment.name,
             "paper_model_id": str(cfg.experiment.paper_model_id),
             "size": str(cfg.size.name),
+            "data_dir": str(cfg.data_dir),
+            **{str(k): str(v) for k, v in (cfg.mlflow.get("tags") or {}).items()},
         },
     )
     if not resume:

@@ -1,0 +1,15 @@
+# `semdrive report [overrides]`: the paper's Table II (Markdown + CSV) and figures (PNG),
+# rebuilt from the MLflow runs and the evaluate stage's prediction tables.
+data_dir: data/embedded
+training_size: embedded             # the training size whose runs are reported (MLflow tag)
+experiments: [xu2017, hecker2018, camera, render, maps_only, semantic, segmask, attention,
+  humanlike, full]           # table rows, in this order; missing runs are left out
+evaluation_dir: ${data_dir}/evaluation
+ablation_file: ${data_dir}/ablation/ablation.json
+out_dir: reports/embedded
+chapter: null                # "route:chapter" of the test split to plot; null: the longest
+chapter_models: [camera, semantic, attention]   # the paper's models 1, 4, 6
+attention_models: [attention, full]
+mlflow:
+  tracking_uri: sqlite:///mlflow.db
+  experiment_name: semdrive

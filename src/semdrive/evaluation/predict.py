@@ -1,0 +1,84 @@
+"""Run a driving model over a split and tabulate what it predicted against the human.
+
+One row per sample: where it is (route, chapter, frame, time), the subsets it belongs to
+(``in_S``, ``in_A`` ...), the distances to the next map features, the human's and the
+model's (steering, speed) at t+1, t+2, t+3 s, and, for models with the map attention, the
+attention weight of every segmentation class at step t. The metrics, the report's figures
+and a user's own analysis all read this table.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+
+from semdrive.dataset.datamodule import images_to_float
+from semdrive.evaluation.drivelets import HORIZONS_S
+from semdrive.models.driving import DrivingModel
+from semdrive.sensors.labels import CITYSCAPES_CLASSES
+
+log = logging.getLogger(__name__)
+#: Drive360 distance columns (metres to the next feature along the route) -> table names.
+DISTANCES = {
+    "hereSignal": "distance_to_traffic_light_m",
+    "herePedestrian": "distance_to_crosswalk_m",
+    "hereYield": "distance_to_yield_sign_m",
+    "hereIntersection": "distance_to_intersection_m",
+}
+
+
+def _meta_columns(meta: Sequence[Mapping[str, Any]], subsets: Sequence[str]) -> dict:
+    columns: dict[str, list] = {
+        name: [m[name] for m in meta] for name in ("route", "chapter", "frame", "time")
+    }
+    for name in subsets:
+        columns[f"in_{name}"] = [name in m["subsets"] for m in meta]
+    for source, name in DISTANCES.items():
+        values = [m.get("distances_m", {}).get(source) for m in meta]
+        columns[name] = [np.nan if v is None else float(v) for v in values]
+    columns["speed_limit_kmh"] = [
+        np.nan if m.get("speed_limit_kmh") is None else m["speed_limit_kmh"] for m in meta
+    ]
+    return columns
+
+
+def _drivelet_columns(who: str, drivelet: np.ndarray) -> dict[str, np.ndarray]:
+    out = {}
+    for i, h in enumerate(HORIZONS_S):
+        out[f"{who}_steering_deg_{h}s"] = drivelet[:, i, 0]
+        out[f"{who}_speed_kmh_{h}s"] = drivelet[:, i, 1]
+    return out
+
+
+@torch.inference_mode()
+def predict_table(
+    net: DrivingModel,
+    batches: Iterable[dict[str, Any]],
+    subsets: Sequence[str] = ("S", "A", "B", "C"),
+    device: torch.device | str = "cpu",
+) -> pd.DataFrame:
+    """Predictions of ``net`` (in eval mode) over ``batches`` of the shards' DataModule."""
+    net = net.eval().to(device)
+    parts: list[pd.DataFrame] = []
+    for batch in batches:
+        batch = images_to_float(
+            {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+        )
+        prediction = net(batch)
+        columns = _meta_columns(batch["meta"], subsets)
+        columns.update(_drivelet_columns("human", batch["target_raw"].cpu().numpy()))
+        columns.update(_drivelet_columns("pred", prediction.drivelet_real.cpu().numpy()))
+        if prediction.attention is not None:
+            weights = prediction.attention[:, -1].cpu().numpy()  # step t
+            for c, name in enumerate(CITYSCAPES_CLASSES[: weights.shape[1]]):
+                columns[f"attention_{name.replace(' ', '_')}"] = weights[:, c]
+        parts.append(pd.DataFrame(columns))
+    if not parts:
+        raise ValueError("no samples to evaluate: the split is empty")
+    table = pd.concat(parts, ignore_index=True)
+    return table.sort_values(["route", "chapter", "frame"], ignore_index=True)

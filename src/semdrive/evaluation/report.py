@@ -1,0 +1,283 @@
+"""The ``report`` stage: the paper's Table II and figures, rebuilt from the MLflow runs.
+
+The table takes, per experiment, the newest MLflow run of this data folder and size that
+carries test metrics (ablation runs excluded), and lays them out as Table II: the model's
+parts, then A_delta, A_v and H on S and A_delta, A_v on A, B, C. It is written as Markdown
+and CSV with the sample count of every subset. The figures read the evaluate stage's
+prediction tables: the tolerance bands near crosswalks, lights and yield signs (Figure 5),
+predicted against human speed and steering over one test chapter, and the attention weights
+while approaching a traffic light.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib.pyplot as plt  # headless: matplotlib picks the Agg backend itself
+import pandas as pd
+from mlflow.tracking import MlflowClient
+from omegaconf import DictConfig, OmegaConf
+
+from semdrive.evaluation.metrics import SITUATIONS
+from semdrive.io import atomic_path, write_csv
+from semdrive.training.experiments import compose_experiment
+
+log = logging.getLogger(__name__)
+SUBSET_TITLES = {
+    "S": "S: whole test set",
+    "A": "A: light or crosswalk",
+    "B": "B: curved rural road",
+    "C": "C: intersection",
+}
+#: The columns of Table II after the model's parts: (subset, metric, header).
+METRIC_COLUMNS = [
+    ("S", "A_delta_deg2", "S A_δ ↓"), ("S", "A_v_kmh2", "S A_v ↓"), ("S", "H_percent", "S H ↑"),
+    ("A", "A_delta_deg2", "A A_δ ↓"), ("A", "A_v_kmh2", "A A_v ↓"),
+    ("B", "A_delta_deg2", "B A_δ ↓"), ("B", "A_v_kmh2", "B A_v ↓"),
+    ("C", "A_delta_deg2", "C A_δ ↓"), ("C", "A_v_kmh2", "C A_v ↓"),
+]  # fmt: skip
+PART_COLUMNS = ("Camera", "Render", "SemMap", "SegMask", "Attention", "Hu-like")
+
+
+def model_parts(name: str, size: str) -> dict[str, str]:
+    """Table II's part columns of an experiment, read from its composed config."""
+    cfg = compose_experiment(name, size=size)
+    net = cfg.model.net
+    camera = net.get("camera")
+    render = {"here": "H", "tomtom": "T"}[net.render_key] if net.get("visual_map") else ""
+    return {
+        "Camera": "✓" if camera is not None else "",
+        "Render": render,
+        "SemMap": "✓" if net.get("semantic_map") is not None else "",
+        "SegMask": "✓" if camera is not None and camera.get("masks") is not None else "",
+        "Attention": "✓" if camera is not None and camera.get("attention") is not None else "",
+        "Hu-like": "✓" if str(cfg.model._target_).endswith("HumanLikeModule") else "",
+    }
+
+
+def latest_runs(
+    tracking_uri: str, experiment_name: str, experiments: Sequence[str], data_dir: str, size: str
+) -> dict[str, Any]:
+    """The newest evaluated MLflow run per experiment name (``None`` where there is none)."""
+    client = MlflowClient(tracking_uri=tracking_uri)
+    mlflow_experiment = client.get_experiment_by_name(experiment_name)
+    if mlflow_experiment is None:
+        raise ValueError(f"no MLflow experiment {experiment_name!r} at {tracking_uri}: train first")
+    runs = client.search_runs(
+        [mlflow_experiment.experiment_id],
+        filter_string=f"tags.size = '{size}' and tags.data_dir = '{data_dir}'",
+        order_by=["attributes.start_time DESC"],
+        max_results=5000,
+    )
+    out: dict[str, Any] = {name: None for name in experiments}
+    for run in runs:
+        name = run.data.tags.get("experiment")
+        evaluated = "test/S/A_v_kmh2" in run.data.metrics
+        ablation = "ablation_dropped_group" in run.data.tags
+        if name in out and out[name] is None and evaluated and not ablation:
+            out[name] = run
+    return out
+
+
+def results_table(runs: dict[str, Any], size: str) -> pd.DataFrame:
+    rows = []
+    for name, run in runs.items():
+        if run is None:
+            log.warning("no evaluated MLflow run for %s: left out of the table", name)
+            continue
+        cfg_id = run.data.tags.get("paper_model_id", "")
+        row: dict[str, Any] = {"Model": name, "Paper id": cfg_id, **model_parts(name, size)}
+        for subset, metric, header in METRIC_COLUMNS:
+            row[header] = run.data.metrics.get(f"test/{subset}/{metric}")
+        for situation in SITUATIONS:
+            row[f"{situation} within 1 m/s %"] = run.data.metrics.get(
+                f"test/{situation}/speed_within_1mps_percent"
+            )
+        row["MLflow run"] = run.info.run_id
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _markdown(table: pd.DataFrame, counts: dict[str, int], title: str) -> str:
+    shown = table.drop(columns=["MLflow run"])
+    header = "| " + " | ".join(shown.columns) + " |"
+    lines = [header, "|" + "---|" * len(shown.columns)]
+    for _, row in shown.iterrows():
+        cells = []
+        for column, value in row.items():
+            if isinstance(value, float):
+                cells.append("" if pd.isna(value) else f"{value:.1f}" if "H" in column or
+                             "%" in column else f"{value:.4g}")  # fmt: skip
+            else:
+                cells.append(str(value))
+        lines.append("| " + " | ".join(cells) + " |")
+    count_text = ", ".join(f"{SUBSET_TITLES.get(k, k)} {v}" for k, v in counts.items())
+    return (
+        f"# {title}\n\nA_δ: MSE of the steering-wheel angle at t+1 s (deg²); A_v: MSE of the "
+        "speed at t+1 s ((km/h)²); H: human-likeness (%); the last columns: share of speed "
+        "predictions within 1 m/s of the human within 80 m of a crosswalk, traffic light, "
+        f"yield sign. Test samples: {count_text}.\n\n" + "\n".join(lines) + "\n"
+    )
+
+
+def _predictions(evaluation_dir: Path, names: Sequence[str]) -> dict[str, pd.DataFrame]:
+    tables = {}
+    for name in names:
+        path = evaluation_dir / name / "predictions.parquet"
+        if path.is_file():
+            tables[name] = pd.read_parquet(path)
+    return tables
+
+
+def _save(figure: plt.Figure, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
+    plt.close(figure)
+
+
+def tolerance_figure(table: pd.DataFrame, path: Path, caption: str) -> None:
+    columns = [f"{s} within 1 m/s %" for s in SITUATIONS]
+    data = table.set_index("Model")[columns].astype(float)  # None: no sample near one
+    data.columns = [s.replace("near_", "").replace("_", " ") for s in SITUATIONS]
+    figure, axes = plt.subplots(figsize=(9, 4))
+    data.T.plot.bar(ax=axes, width=0.85, rot=0)
+    axes.set_ylabel("speed predictions within 1 m/s (%)")
+    axes.set_xlabel("within 80 m of a ...")
+    axes.set_title(caption, fontsize=9)
+    axes.legend(ncol=5, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15))
+    _save(figure, path)
+
+
+def _chapter(tables: dict[str, pd.DataFrame], chapter: str | None) -> tuple[str, int]:
+    any_table = next(iter(tables.values()))
+    if chapter:
+        route, number = chapter.rsplit(":", 1)
+        return route, int(number)
+    sizes = any_table.groupby(["route", "chapter"]).size()
+    route, number = sizes.idxmax()
+    return str(route), int(number)
+
+
+def chapter_figure(
+    tables: dict[str, pd.DataFrame], models: Sequence[str], chapter: str | None, path: Path
+) -> str:
+    """Predicted and human speed and steering over one test chapter; returns its name."""
+    route, number = _chapter(tables, chapter)
+    figure, (speed, steering) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    human_drawn = False
+    for name in models:
+        if name not in tables:
+            continue
+        rows = tables[name]
+        rows = rows[(rows.route == route) & (rows.chapter == number)]
+        time = rows["time"] - rows["time"].min()
+        if not human_drawn:
+            speed.plot(time, rows["human_speed_kmh_1s"], "k-", lw=2, label="human")
+            steering.plot(time, rows["human_steering_deg_1s"], "k-", lw=2, label="human")
+            human_drawn = True
+        speed.plot(time, rows["pred_speed_kmh_1s"], lw=1, label=name)
+        steering.plot(time, rows["pred_steering_deg_1s"], lw=1, label=name)
+    speed.set_ylabel("speed at t+1 s (km/h)")
+    steering.set_ylabel("steering-wheel angle at t+1 s (deg)")
+    steering.set_xlabel("time in chapter (s)")
+    speed.set_title(f"test chapter {route}:{number}, one prediction per second", fontsize=9)
+    speed.legend(fontsize=7, ncol=4)
+    _save(figure, path)
+    return f"{route}:{number}"
+
+
+def attention_figure(table: pd.DataFrame, name: str, path: Path, top: int = 6) -> str | None:
+    """Attention weights of the most promoted classes against the distance to the next
+    traffic light, over the test samples approaching one (within 80 m)."""
+    weights = [c for c in table.columns if c.startswith("attention_")]
+    if not weights:
+        return None
+    near = table[table["distance_to_traffic_light_m"] < 80]
+    if near.empty:  # still a figure, so that the stage's outputs do not depend on the data
+        figure, axes = plt.subplots(figsize=(8, 4))
+        axes.text(0.5, 0.5, "no test sample within 80 m of a traffic light", ha="center")
+        axes.set_axis_off()
+        _save(figure, path)
+        return name
+    bins = pd.cut(near["distance_to_traffic_light_m"], bins=range(0, 81, 5))
+    mean = near.groupby(bins, observed=True)[weights].mean()
+    far = table[~(table["distance_to_traffic_light_m"] < 80)][weights].mean()
+    chosen = near[weights].mean().sort_values(ascending=False).index[:top]
+    figure, axes = plt.subplots(figsize=(8, 4))
+    centres = [interval.mid for interval in mean.index]
+    for column in chosen:
+        line = axes.plot(centres, mean[column], marker="o", ms=3, label=column[10:])
+        axes.axhline(far[column], color=line[0].get_color(), ls=":", lw=0.8)
+    axes.invert_xaxis()
+    axes.set_xlabel("distance to the next traffic light (m)")
+    axes.set_ylabel("attention weight at step t")
+    axes.set_title(
+        f"{name}: mean attention while approaching a traffic light ({len(near)} test samples;"
+        " dotted: away from lights)",
+        fontsize=9,
+    )
+    axes.legend(fontsize=7, ncol=3)
+    _save(figure, path)
+    return name
+
+
+def ablation_markdown(path: Path) -> str:
+    if not path.is_file():
+        return ""
+    ablation = json.loads(path.read_text())
+    lines = ["", "## Feature-group ablation", "",
+             f"Model `{ablation['experiment']}` (semantic map vector only), retrained without "
+             "each group of Table I; growth of the test MSE on S without the group:", "",
+             "| signal | ranking | " + " | ".join(f"group {g}" for g in range(1, 7)) + " |",
+             "|---|---|" + "---|" * 6]  # fmt: skip
+    for signal, rows in ablation["ranking"].items():
+        by_group = {r["group"]: r["increase"] for r in rows}
+        cells = [f"{by_group.get(g, float('nan')):+.4g}" for g in range(1, 7)]
+        ranking = ablation["ranking_text"][signal]
+        lines.append(f"| {signal} | {ranking} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def build_report(cfg: DictConfig) -> dict[str, Any]:
+    """Write the table and the figures to ``cfg.out_dir``; return what was written."""
+    out_dir = Path(cfg.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    experiments = list(cfg.experiments)
+    runs = latest_runs(
+        cfg.mlflow.tracking_uri, cfg.mlflow.experiment_name, experiments,
+        str(cfg.data_dir), str(cfg.training_size),
+    )  # fmt: skip
+    table = results_table(runs, str(cfg.training_size))
+    if table.empty:
+        raise ValueError("no evaluated runs to report: run the evaluate stage first")
+    tables = _predictions(Path(cfg.evaluation_dir), list(table["Model"]))
+    counts = {}
+    if tables:
+        any_table = next(iter(tables.values()))
+        counts = {c[3:]: int(any_table[c].sum()) for c in any_table if c.startswith("in_")}
+    title = f"Results on {cfg.data_dir} (size {cfg.training_size}), test split"
+    write_csv(table, out_dir / "results.csv")
+    markdown = _markdown(table, counts, title)
+    markdown += ablation_markdown(Path(cfg.ablation_file))
+    with atomic_path(out_dir / "results.md") as tmp:
+        tmp.write_text(markdown)
+    written = {"table": str(out_dir / "results.md")}
+    tolerance_figure(table, out_dir / "tolerance_bands.png", title)
+    written["tolerance_bands"] = str(out_dir / "tolerance_bands.png")
+    if tables:
+        chapter = chapter_figure(
+            tables, list(cfg.chapter_models), cfg.get("chapter"), out_dir / "test_chapter.png"
+        )
+        written["test_chapter"] = chapter
+        for name in cfg.attention_models:
+            if name in tables and attention_figure(
+                tables[name], name, out_dir / "attention_traffic_light.png"
+            ):
+                written["attention"] = name
+                break
+    log.info("report: %s", written)
+    return {"written": written, "config": OmegaConf.to_container(cfg, resolve=True)}

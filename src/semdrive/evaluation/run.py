@@ -1,0 +1,122 @@
+"""The ``clusters`` and ``evaluate`` stages.
+
+``clusters`` fits the human drivelet clusters of H once, on the evaluation split.
+``evaluate`` loads an experiment's last checkpoint, predicts the test split (one frame in
+``data.test_every_n_frames``), and writes ``<out_dir>/predictions.parquet`` and
+``<out_dir>/metrics.json`` (a DVC metrics file: A_delta, A_v and sample counts on S, A, B,
+C; H on S; the tolerance bands). The same metrics go to the experiment's MLflow run, the one
+its training wrote (``<checkpoint_dir>/mlflow_run_id.txt``), as ``test/<subset>/<metric>``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from mlflow.entities import Metric
+from mlflow.tracking import MlflowClient
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from semdrive.dataset.datamodule import ShardDataModule
+from semdrive.evaluation.drivelets import DriveletClusters, drivelets
+from semdrive.evaluation.metrics import evaluation_metrics, flat_metrics
+from semdrive.evaluation.predict import predict_table
+from semdrive.io import atomic_dir, write_json
+from semdrive.training.run import RUN_ID_FILE, prepare
+
+log = logging.getLogger(__name__)
+
+
+def fit_clusters(cfg: DictConfig) -> dict[str, Any]:
+    """Fit and store the k-means clusters of the human drivelets of ``cfg.split``."""
+    data = ShardDataModule(
+        cfg.shards_dir, batch_size=256, renders=(), camera=False,
+        test_every_n_frames=int(cfg.every_n_frames),
+    )  # fmt: skip
+    if cfg.split != "test":
+        raise ValueError(f"clusters are fitted on the evaluation split 'test', not {cfg.split!r}")
+    human = np.concatenate(
+        [batch["target_raw"].numpy() for batch in data.test_dataloader()]
+    ).astype(np.float64)
+    norm = data.normalisation
+    clusters = DriveletClusters.fit(
+        human,
+        mean=[norm["steering_deg"]["mean"], norm["speed_kmh"]["mean"]],
+        std=[norm["steering_deg"]["std"], norm["speed_kmh"]["std"]],
+        n_clusters=int(cfg.n_clusters),
+        seed=int(cfg.seed),
+        split=str(cfg.split),
+        every_n_frames=int(cfg.every_n_frames),
+    )
+    clusters.save(cfg.out_file)
+    log.info("fitted %d drivelet clusters on %d human windows", cfg.n_clusters, len(human))
+    return clusters.info
+
+
+def load_checkpoint(module: torch.nn.Module, checkpoint: Path) -> None:
+    if not checkpoint.is_file():
+        raise FileNotFoundError(
+            f"{checkpoint} not found: train first (python src/train.py +experiment=...)"
+        )
+    state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    module.load_state_dict(state["state_dict"])
+
+
+def log_to_mlflow(cfg: DictConfig, metrics: dict[str, float]) -> str | None:
+    """Add the test metrics to the run the training wrote; ``None`` without one."""
+    run_id_file = Path(cfg.checkpoint_dir) / RUN_ID_FILE
+    if not run_id_file.is_file():
+        log.warning("no %s: test metrics not logged to MLflow", run_id_file)
+        return None
+    run_id = run_id_file.read_text().strip()
+    client = MlflowClient(tracking_uri=cfg.mlflow.tracking_uri)
+    now = int(time.time() * 1000)
+    client.log_batch(run_id, metrics=[Metric(k, v, now, 0) for k, v in metrics.items()])
+    client.set_tag(run_id, "evaluated_on", str(cfg.data.shards_dir))
+    return run_id
+
+
+def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
+    """Score one trained experiment on the test split; return the nested metrics."""
+    with open_dict(cfg):
+        cfg.trainer.devices = 1  # evaluation is a single loop, no DDP
+    cfg, datamodule, module = prepare(cfg)
+    load_checkpoint(module, Path(cfg.checkpoint_dir) / "last.ckpt")
+    started = time.perf_counter()
+    subsets = list(cfg.evaluation.subsets)
+    table = predict_table(module.net, datamodule.test_dataloader(), subsets)
+    seconds = time.perf_counter() - started
+    clusters = DriveletClusters.load(cfg.evaluation.clusters)
+    metrics = evaluation_metrics(
+        table,
+        clusters,
+        radius_m=float(cfg.evaluation.tolerance_radius_m),
+        tolerance_kmh=float(cfg.evaluation.tolerance_kmh),
+        subsets=subsets,
+    )
+    if not np.isfinite(drivelets(table, "pred")).all():
+        log.warning("%s predicted non-finite values", cfg.experiment.name)
+    run_id = log_to_mlflow(cfg, flat_metrics(metrics))
+    with atomic_dir(cfg.evaluation.out_dir) as tmp:
+        table.to_parquet(tmp / "predictions.parquet", index=False)
+        write_json(metrics, tmp / "metrics.json")
+        write_json(
+            {
+                "experiment": cfg.experiment.name,
+                "mlflow_run_id": run_id,
+                "checkpoint": str(Path(cfg.checkpoint_dir) / "last.ckpt"),
+                "test_every_n_frames": int(cfg.data.test_every_n_frames),
+                "samples": len(table),
+                "predict_seconds": round(seconds, 1),
+                "samples_per_second": round(len(table) / max(seconds, 1e-9), 1),
+                "config": OmegaConf.to_container(cfg.evaluation, resolve=True),
+            },
+            tmp / "evaluation.json",
+        )
+    log.info("evaluated %s: %s", cfg.experiment.name, json.dumps(metrics.get("S", {})))
+    return metrics
