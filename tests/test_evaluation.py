@@ -1,0 +1,116 @@
+"""Evaluation metrics on small prediction tables made here (the pipeline test runs them on
+real model output)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from semdrive.evaluation.ablation import rank_groups
+from semdrive.evaluation.drivelets import DriveletClusters, drivelet_columns, drivelets
+from semdrive.evaluation.metrics import (
+    evaluation_metrics,
+    flat_metrics,
+    human_likeness,
+    tolerance_bands,
+)
+
+MEAN, STD = np.array([0.0, 30.0]), np.array([60.0, 25.0])
+
+
+def table_of(human: np.ndarray, pred: np.ndarray, **columns: object) -> pd.DataFrame:
+    """A predictions table from (N, 3, 2) drivelets plus extra columns."""
+    frame = pd.DataFrame(human.reshape(len(human), -1), columns=drivelet_columns("human"))
+    frame[drivelet_columns("pred")] = pred.reshape(len(pred), -1)
+    for name, values in columns.items():
+        frame[name] = values
+    return frame
+
+
+def human_drivelets(n: int = 400, seed: int = 0) -> np.ndarray:
+    """Drivelets of a few manoeuvres (standing, cruising, turning) with noise."""
+    rng = np.random.default_rng(seed)
+    kinds = np.array([[0, 0], [0, 50], [300, 15], [-300, 15], [0, 80]], float)
+    base = kinds[rng.integers(len(kinds), size=n)]
+    return base[:, None, :] + rng.normal(0, [5, 2], size=(n, 3, 2))
+
+
+def test_accuracy_is_the_mse_at_one_second_per_subset() -> None:
+    human = np.zeros((4, 3, 2))
+    pred = human.copy()
+    pred[:, 0, 0] = [1, 2, 3, 4]  # steering errors at t+1 s
+    pred[:, 0, 1] = [0, 0, 2, 2]  # speed errors
+    pred[:, 2, :] = 100  # later horizons do not enter A_delta / A_v
+    table = table_of(
+        human, pred, in_S=True, in_A=[True, True, False, False], in_B=False,
+        distance_to_crosswalk_m=np.nan, distance_to_traffic_light_m=np.nan,
+        distance_to_yield_sign_m=np.nan,
+    )  # fmt: skip
+    metrics = evaluation_metrics(table, clusters=None)
+    assert metrics["S"] == {"A_delta_deg2": 7.5, "A_v_kmh2": 2.0, "samples": 4}
+    assert metrics["A"] == {"A_delta_deg2": 2.5, "A_v_kmh2": 0.0, "samples": 2}
+    assert metrics["B"]["samples"] == 0 and np.isnan(metrics["B"]["A_v_kmh2"])
+    flat = flat_metrics(metrics)
+    assert flat["test/S/A_v_kmh2"] == 2.0 and "test/B/A_v_kmh2" not in flat  # NaN dropped
+
+
+def test_tolerance_band_counts_speeds_within_one_metre_per_second_near_features() -> None:
+    human = np.zeros((5, 3, 2))
+    pred = human.copy()
+    pred[:, 0, 1] = [0.0, 3.5, 3.7, -1.0, 50.0]  # km/h; 1 m/s = 3.6 km/h
+    table = table_of(
+        human, pred,
+        distance_to_traffic_light_m=[10, 79, 79.9, 200, np.nan],
+        distance_to_crosswalk_m=np.nan,
+        distance_to_yield_sign_m=[0, 0, 0, 0, 0],
+    )  # fmt: skip
+    bands = tolerance_bands(table)
+    assert bands["near_traffic_light"] == {
+        "speed_within_1mps_percent": pytest.approx(200 / 3),  # 3.7 km/h is outside the band
+        "samples": 3,
+    }
+    assert bands["near_yield_sign"] == {"speed_within_1mps_percent": 60.0, "samples": 5}
+    assert bands["near_crosswalk"]["samples"] == 0
+    assert np.isnan(bands["near_crosswalk"]["speed_within_1mps_percent"])
+
+
+def test_clusters_round_trip_and_score_the_human_as_fully_human_like(tmp_path) -> None:
+    human = human_drivelets()
+    clusters = DriveletClusters.fit(human, MEAN, STD, n_clusters=5, seed=0, split="test")
+    clusters.save(tmp_path / "clusters.json")
+    loaded = DriveletClusters.load(tmp_path / "clusters.json")
+    np.testing.assert_allclose(loaded.centres, clusters.centres)
+    assert loaded.info["drivelets"] == 400 and loaded.info["split"] == "test"
+    table = table_of(human, human)
+    assert human_likeness(table, loaded) == 100.0
+    # a model that always predicts standing still matches only the standing windows
+    standing = np.zeros_like(human)
+    still = table_of(human, standing)
+    share_standing = 100 * np.mean(np.abs(human[:, 0, 1]) < 10)
+    assert human_likeness(still, loaded) == pytest.approx(share_standing, abs=1.0)
+    # the same windows clustered once: a second fit with another seed does not change H much,
+    # but H is always computed against the stored centres
+    assert (loaded.assign(drivelets(table, "human")) == clusters.assign(human)).all()
+
+
+def test_clusters_refuse_too_few_drivelets_and_skip_non_finite_ones() -> None:
+    human = human_drivelets(30)
+    with pytest.raises(ValueError, match="cannot make 50 clusters"):
+        DriveletClusters.fit(human, MEAN, STD, n_clusters=50)
+    human[0, 1, 1] = np.nan
+    clusters = DriveletClusters.fit(human, MEAN, STD, n_clusters=3)
+    assert clusters.info["skipped_not_finite"] == 1
+    assert clusters.assign(human)[0] == -1
+    with pytest.raises(FileNotFoundError, match="semdrive clusters"):
+        DriveletClusters.load("/nonexistent/clusters.json")
+
+
+def test_ablation_ranks_groups_by_the_error_growth_without_them() -> None:
+    def run(a_v: float) -> dict:
+        return {"S": {"A_v_kmh2": a_v, "A_delta_deg2": 1.0}}
+
+    results = {"all": run(10.0), **{f"drop_{g}": run(10.0 + g % 3) for g in range(1, 7)}}
+    ranking = rank_groups(results, "A_v_kmh2")
+    assert [r["group"] for r in ranking] == [2, 5, 1, 4, 3, 6]
+    assert ranking[0]["increase"] == 2.0 and ranking[-1]["increase"] == 0.0
