@@ -19,10 +19,15 @@ log = logging.getLogger("semdrive")
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from semdrive.world.simulate import simulate_world
-
     cfg = load_config("simulate", args.overrides)
-    summary = simulate_world(to_dict(cfg.world), cfg.out_dir, workers=int(cfg.workers))
+    if cfg.world.get("source") == "drive360":  # the user's own recordings: import them
+        from semdrive.recording.importer import import_drive360
+
+        summary = import_drive360(to_dict(cfg.world), cfg.out_dir)
+    else:
+        from semdrive.world.simulate import simulate_world
+
+        summary = simulate_world(to_dict(cfg.world), cfg.out_dir, workers=int(cfg.workers))
     print(json.dumps({k: v for k, v in summary.items() if k != "routes"}, indent=2))
     return 0
 
