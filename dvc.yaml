@@ -99,7 +99,10 @@ stages:
       deps:
         - src/evaluate.py
         - conf/evaluate.yaml
-        - src/semdrive/evaluation
+        - src/semdrive/evaluation/predict.py
+        - src/semdrive/evaluation/metrics.py
+        - src/semdrive/evaluation/drivelets.py
+        - src/semdrive/evaluation/run.py
         - data/${world}/shards
         - data/${world}/evaluation/drivelet_clusters.json
         - checkpoints/${world}/${item}
@@ -117,7 +120,11 @@ stages:
       - conf/evaluate.yaml
       - conf/train.yaml
       - conf/experiment/semantic_only.yaml
-      - src/semdrive/evaluation
+      - src/semdrive/evaluation/ablation.py
+      - src/semdrive/evaluation/predict.py
+      - src/semdrive/evaluation/metrics.py
+      - src/semdrive/evaluation/drivelets.py
+      - src/semdrive/evaluation/run.py
       - src/semdrive/models
       - src/semdrive/training
       - src/semdrive/dataset/datamodule.py
@@ -126,7 +133,9 @@ stages:
     outs:
       - data/${world}/ablation
   report:
-    cmd: semdrive report data_dir=data/${world} training_size=${size} out_dir=reports/${world}
+    cmd: >-
+        semdrive report data_dir=data/${world} training_size=${size} out_dir=reports/${world}
+        chapter=${report_chapter}
     deps:
       - conf/report.yaml
       - src/semdrive/evaluation/report.py

@@ -8,3 +8,5 @@ world_input: conf/world
 size: embedded
 experiments: [camera, render, maps_only, semantic, segmask, attention, humanlike, full,
   xu2017, hecker2018]
+# The report's chapter plot: "route:chapter" of the test split, or "longest".
+report_chapter: longest

@@ -7,7 +7,7 @@ experiments: [xu2017, hecker2018, camera, render, maps_only, semantic, segmask, 
 evaluation_dir: ${data_dir}/evaluation
 ablation_file: ${data_dir}/ablation/ablation.json
 out_dir: reports/embedded
-chapter: null                # "route:chapter" of the test split to plot; null: the longest
+chapter: longest             # "route:chapter" of the test split to plot, or "longest"
 chapter_models: [camera, semantic, attention]   # the paper's models 1, 4, 6
 attention_models: [attention, full]
 mlflow:

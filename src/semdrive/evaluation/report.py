@@ -154,7 +154,7 @@ def tolerance_figure(table: pd.DataFrame, path: Path, caption: str) -> None:
 
 def _chapter(tables: dict[str, pd.DataFrame], chapter: str | None) -> tuple[str, int]:
     any_table = next(iter(tables.values()))
-    if chapter:
+    if chapter and chapter != "longest":
         route, number = chapter.rsplit(":", 1)
         return route, int(number)
     sizes = any_table.groupby(["route", "chapter"]).size()
