@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import mlflow
@@ -207,7 +208,7 @@ def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated:
     assert camera["S A_v ↓"] == pytest.approx(evaluated["metrics"]["camera"]["S"]["A_v_kmh2"])
     assert table.set_index("Model").loc["attention", "Attention"] == "✓"
     markdown = (out / "results.md").read_text()
-    assert "| camera | 1 | ✓ |" in markdown
+    assert re.search(r"\| camera +\| 1 +\| ✓ ", markdown)
     for figure in ("tolerance_bands.png", "test_chapter.png", "attention_traffic_light.png"):
         assert (out / figure).stat().st_size > 5_000  # a drawn PNG, not an empty file
 

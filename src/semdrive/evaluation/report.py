@@ -102,25 +102,27 @@ def results_table(runs: dict[str, Any], size: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _cell(column: str, value: object) -> object:
+    """Percentages with one decimal, errors with four significant digits, gaps empty."""
+    if not isinstance(value, float):
+        return value
+    if pd.isna(value):
+        return ""
+    return f"{value:.1f}" if "H" in column or "%" in column else f"{value:.4g}"
+
+
 def _markdown(table: pd.DataFrame, counts: dict[str, int], title: str) -> str:
-    shown = table.drop(columns=["MLflow run"])
-    header = "| " + " | ".join(shown.columns) + " |"
-    lines = [header, "|" + "---|" * len(shown.columns)]
-    for _, row in shown.iterrows():
-        cells = []
-        for column, value in row.items():
-            if isinstance(value, float):
-                cells.append("" if pd.isna(value) else f"{value:.1f}" if "H" in column or
-                             "%" in column else f"{value:.4g}")  # fmt: skip
-            else:
-                cells.append(str(value))
-        lines.append("| " + " | ".join(cells) + " |")
+    shown = table.drop(columns=["MLflow run"]).astype(object)
+    for column in shown.columns:
+        shown[column] = [_cell(column, v) for v in shown[column]]
     count_text = ", ".join(f"{SUBSET_TITLES.get(k, k)} {v}" for k, v in counts.items())
     return (
         f"# {title}\n\nA_δ: MSE of the steering-wheel angle at t+1 s (deg²); A_v: MSE of the "
         "speed at t+1 s ((km/h)²); H: human-likeness (%); the last columns: share of speed "
         "predictions within 1 m/s of the human within 80 m of a crosswalk, traffic light, "
-        f"yield sign. Test samples: {count_text}.\n\n" + "\n".join(lines) + "\n"
+        f"yield sign. Test samples: {count_text}.\n\n"
+        + shown.to_markdown(index=False, disable_numparse=True)
+        + "\n"
     )
 
 
