@@ -5,6 +5,7 @@ training_size: embedded             # the training size whose runs are reported 
 experiments: [xu2017, hecker2018, camera, render, maps_only, semantic, segmask, attention,
   humanlike, full]           # table rows, in this order; missing runs are left out
 evaluation_dir: ${data_dir}/evaluation
+clusters: ${evaluation_dir}/drivelet_clusters.json   # also gives the constant baseline's mean
 ablation_file: ${data_dir}/ablation/ablation.json
 out_dir: reports/embedded
 chapter: longest             # "route:chapter" of the test split to plot, or "longest"

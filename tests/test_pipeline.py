@@ -198,12 +198,20 @@ def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated:
                 "training_size=tiny",
                 f"out_dir={out}",
                 f"evaluation_dir={evaluated['dir'] / 'eval'}",
+                f"clusters={evaluated['dir'] / 'clusters.json'}",
                 f"mlflow.tracking_uri={evaluated['tracking_uri']}",
             ],
         )
     )
     table = pd.read_csv(out / "results.csv")
-    assert list(table.Model) == ["camera", "attention"]  # conf/report.yaml's order
+    # conf/report.yaml's order, then the constant prediction of the training mean
+    assert list(table.Model) == ["camera", "attention", "constant (training mean)"]
+    predictions = pd.read_parquet(evaluated["dir"] / "eval" / "camera" / "predictions.parquet")
+    mean_kmh = json.loads((evaluated["dir"] / "clusters.json").read_text())["mean"][1]
+    constant = table.set_index("Model").loc["constant (training mean)"]
+    assert constant["S A_v ↓"] == pytest.approx(
+        ((predictions.human_speed_kmh_1s - mean_kmh) ** 2).mean(), rel=1e-6
+    )
     camera = table.set_index("Model").loc["camera"]
     assert camera["S A_v ↓"] == pytest.approx(evaluated["metrics"]["camera"]["S"]["A_v_kmh2"])
     assert table.set_index("Model").loc["attention", "Attention"] == "✓"

@@ -22,7 +22,8 @@ import pandas as pd
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
-from semdrive.evaluation.metrics import SITUATIONS
+from semdrive.evaluation.drivelets import DriveletClusters, drivelet_columns
+from semdrive.evaluation.metrics import SITUATIONS, evaluation_metrics
 from semdrive.io import atomic_path, write_csv
 from semdrive.training.experiments import compose_experiment
 
@@ -100,6 +101,24 @@ def results_table(runs: dict[str, Any], size: str) -> pd.DataFrame:
         row["MLflow run"] = run.info.run_id
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def constant_baseline_row(predictions: pd.DataFrame, clusters_file: Path) -> dict[str, Any]:
+    """Table II's columns for a model that always predicts the training split's mean
+    steering and speed: the floor a trained model has to beat, on the same samples."""
+    clusters = DriveletClusters.load(clusters_file)
+    constant = predictions.copy()
+    for column in drivelet_columns("pred"):
+        constant[column] = clusters.mean[0 if "steering" in column else 1]
+    metrics = evaluation_metrics(constant, clusters)
+    row: dict[str, Any] = {"Model": "constant (training mean)", "Paper id": "-"}
+    row.update(dict.fromkeys(PART_COLUMNS, ""))
+    for subset, metric, header in METRIC_COLUMNS:
+        row[header] = metrics.get(subset, {}).get(metric)
+    for situation in SITUATIONS:
+        row[f"{situation} within 1 m/s %"] = metrics[situation]["speed_within_1mps_percent"]
+    row["MLflow run"] = ""
+    return row
 
 
 def _cell(column: str, value: object) -> object:
@@ -261,6 +280,10 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
     if tables:
         any_table = next(iter(tables.values()))
         counts = {c[3:]: int(any_table[c].sum()) for c in any_table if c.startswith("in_")}
+    clusters_file = Path(cfg.clusters)
+    if tables and clusters_file.is_file():
+        baseline = constant_baseline_row(next(iter(tables.values())), clusters_file)
+        table = pd.concat([table, pd.DataFrame([baseline])], ignore_index=True)
     title = f"Results on {cfg.data_dir} (size {cfg.training_size}), test split"
     write_csv(table, out_dir / "results.csv")
     markdown = _markdown(table, counts, title)
