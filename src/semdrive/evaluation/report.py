@@ -165,7 +165,7 @@ def tolerance_figure(table: pd.DataFrame, path: Path, caption: str) -> None:
     data = table.set_index("Model")[columns].astype(float)  # None: no sample near one
     data.columns = [s.replace("near_", "").replace("_", " ") for s in SITUATIONS]
     figure, axes = plt.subplots(figsize=(9, 4))
-    data.T.plot.bar(ax=axes, width=0.85, rot=0)
+    data.T.plot.bar(ax=axes, width=0.85, rot=0, colormap="tab20")  # 10 models + baseline
     axes.set_ylabel("speed predictions within 1 m/s (%)")
     axes.set_xlabel("within 80 m of a ...")
     axes.set_title(caption, fontsize=9)
