@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from mlflow.entities import Metric
 from mlflow.tracking import MlflowClient
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf
 
 from semdrive.dataset.datamodule import ShardDataModule
 from semdrive.evaluation.drivelets import DriveletClusters, drivelets
@@ -83,8 +83,6 @@ def log_to_mlflow(cfg: DictConfig, metrics: dict[str, float]) -> str | None:
 
 def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
     """Score one trained experiment on the test split; return the nested metrics."""
-    with open_dict(cfg):
-        cfg.trainer.devices = 1  # evaluation is a single loop, no DDP
     cfg, datamodule, module = prepare(cfg)
     load_checkpoint(module, Path(cfg.checkpoint_dir) / "last.ckpt")
     started = time.perf_counter()
