@@ -10,6 +10,7 @@ stages:
       - src/semdrive/sensors
       - src/semdrive/recording/writer.py
       - src/semdrive/recording/schema.py
+      - src/semdrive/maps/roadmap.py
       - src/semdrive/io.py
       - ${world_input}
     outs:

@@ -25,7 +25,8 @@ arrays (noisy fixes' time/lat/lon; a dense truth of time/lat/lon/OSM way id, -1 
 ``--embedded DATA_DIR`` scores instead on the embedded world's recordings
 (``DATA_DIR/recordings/<route>/``, read with ``read_embedded_route``; about 4 minutes): the fixes
 are the rows where a new 1 Hz fix arrives, the truth is every 10 Hz row's true position and OSM way
-(unknown on SUMO junction-internal edges: the on-route window then takes the nearest known ways
+(on SUMO junction-internal edges the simulator labels the way by geometry, the OSM way under the
+car; where none is within 15 m it is unknown: the on-route window then takes the nearest known ways
 before and after, the exact-way share skips those fixes and says how many). Side by side, on each
 route's own map: semdrive (``stationary`` = CAN speed < 2 km/h at the fixes, as the matching
 stage), leuvenmapmatching, and Valhalla Meili (``bench/meili.py``; the countryside ``.osm`` is
@@ -61,6 +62,7 @@ from semdrive.maps.matching import MapMatcher, MatcherConfig
 from semdrive.maps.roadmap import RoadMap
 
 WINDOW_S = 3.0  # a fix counts as on route if its way was driven within +-WINDOW_S of its time
+MOVING_MPS = 0.5  # the embedded truth's speed above which the car drives (the window's clock)
 NEAR_M = 3.5  # diagnostic "on/near": or the matched way passes this close to the true position
 
 
@@ -72,6 +74,8 @@ class Truth:
     lat: np.ndarray
     lon: np.ndarray
     way_id: np.ndarray
+    # per row: the car moves (None: every row counts as driving time, see evaluate)
+    moving: np.ndarray | None = None
 
 
 @dataclass
@@ -212,7 +216,12 @@ def evaluate(
 ) -> dict[str, np.ndarray]:
     """Per-fix scores: on route (+-WINDOW_S), on the exact way, error (m, NaN if unmatched).
 
-    A truth way id of -1 means unknown (the embedded world's SUMO junction-internal edges): the
+    The +-WINDOW_S window is in *driving* time when the truth says where the car moves (a car
+    standing 40 s at a light is one place on its route, not 40 s of it: the window then holds
+    the ways of the 3 s driven before it stopped and after it starts; route-mismatch scores in
+    the literature, Newson & Krumm's by length, give standing time no weight at all);
+    ``on_route_wall`` is the same on the wall clock.
+    A truth way id of -1 means unknown (a junction row with no OSM way within 15 m): the
     on-route window then also accepts the nearest known ways before and after it in time, and the
     exact-way score skips such fixes (``exact_known`` is False there). ``near`` (a diagnostic):
     on route, or the matched way passes within NEAR_M of the true position at that instant.
@@ -226,14 +235,24 @@ def evaluate(
     nxt = np.minimum.accumulate(np.where(known, rows, n)[::-1])[::-1]  # first known row >= i
     prev_way = np.where(last >= 0, way[np.maximum(last, 0)], -1)
     next_way = np.where(nxt < n, way[np.minimum(nxt, n - 1)], -1)
-    lo = np.clip(np.searchsorted(truth.time_s, t - WINDOW_S, side="left"), 0, n - 1)
-    hi = np.maximum(np.searchsorted(truth.time_s, t + WINDOW_S, side="right"), lo + 1)
-    on_route = np.array(
-        [
-            w >= 0 and (w == prev_way[a] or w == next_way[b - 1] or bool(np.any(way[a:b] == w)))
-            for w, a, b in zip(matched_way, lo, hi, strict=True)
-        ]
-    )
+
+    def within(clock: np.ndarray) -> np.ndarray:
+        at = np.interp(t, truth.time_s, clock)
+        lo = np.clip(np.searchsorted(clock, at - WINDOW_S, side="left"), 0, n - 1)
+        hi = np.maximum(np.searchsorted(clock, at + WINDOW_S, side="right"), lo + 1)
+        return np.array(
+            [
+                w >= 0 and (w == prev_way[a] or w == next_way[b - 1] or bool(np.any(way[a:b] == w)))
+                for w, a, b in zip(matched_way, lo, hi, strict=True)
+            ]
+        )
+
+    on_route_wall = within(truth.time_s)
+    if truth.moving is None:
+        on_route = on_route_wall
+    else:  # driving time: the clock stands while the car does
+        dt = np.diff(truth.time_s, prepend=truth.time_s[0])
+        on_route = within(np.cumsum(dt * np.asarray(truth.moving, dtype=bool)))
     nearest = np.clip(np.searchsorted(truth.time_s, t), 0, n - 1)
     exact = (matched_way >= 0) & (matched_way == way[nearest])
     tx, ty = road_map.to_xy(truth.lat, truth.lon)
@@ -245,6 +264,7 @@ def evaluate(
     near[c.point[road_map.edge_way_id[c.edge] == np.asarray(matched_way)[c.point]]] = True
     return {
         "on_route": on_route,
+        "on_route_wall": on_route_wall,
         "exact": exact,
         "exact_known": known[nearest],
         "near": near,
@@ -331,6 +351,7 @@ class Scores:
     error_p90_m: float
     exact_skipped: int = 0  # fixes left out of ``exact_way``: their true way is unknown
     near: float = float("nan")  # on route, or the matched way within NEAR_M of the truth
+    on_route_wall: float = float("nan")  # on route, the +-3 s window on the wall clock
     per_fix: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     run_totals: list[tuple[int, float]] = field(default_factory=list, repr=False)  # (points, s)
 
@@ -354,6 +375,7 @@ def summarise(
         float(p90),
         int((~known).sum()),
         float(per_fix["near"].mean()),
+        float(per_fix["on_route_wall"].mean()),
         per_fix,
         run_totals,
     )
@@ -433,7 +455,7 @@ class EmbeddedRoute:
     name: str
     map_path: Path
     trace: Trace  # rows where a new fix arrives; stationary = CAN speed < STANDING_KMH
-    truth: Truth  # every row; way_id -1 on SUMO junction-internal edges
+    truth: Truth  # every row; way_id -1 where the simulator knew no way (none within 15 m)
     outlier: np.ndarray  # per fix: the simulator made it an outlier
 
 
@@ -455,6 +477,7 @@ def load_embedded(data_dir: str | os.PathLike[str]) -> list[EmbeddedRoute]:
             lat=table["true_latitude"].to_numpy(np.float64),
             lon=table["true_longitude"].to_numpy(np.float64),
             way_id=way.fillna(-1).to_numpy(np.int64),
+            moving=(table["speed_mps"] > MOVING_MPS).to_numpy(),
         )
         trace = Trace(
             time_s=t[fix],
@@ -562,14 +585,16 @@ def meili_runner(
 
 EMB_HEADER = (
     f"{'scenario':<11} {'map':<11} {'matcher':<8} {'points':>6} {'points/s':>9} {'(best)':>8} "
-    f"{'on route':>8} {'exact way':>9} {'(skip)':>6} {'err p50':>7} {'err p90':>7} {'on/near':>7}"
+    f"{'on route':>8} {'(wall)':>7} {'exact way':>9} {'(skip)':>6} {'err p50':>7} {'err p90':>7} "
+    f"{'on/near':>7}"
 )
 
 
 def print_embedded_row(scenario: str, where: str, s: Scores) -> None:
     print(
         f"{scenario:<11} {where:<11} {s.matcher:<8} {s.points:>6d} {s.points_per_s:>9.0f} "
-        f"{s.best_points_per_s:>8.0f} {100 * s.on_route:>7.2f}% {100 * s.exact_way:>8.2f}% "
+        f"{s.best_points_per_s:>8.0f} {100 * s.on_route:>7.2f}% {100 * s.on_route_wall:>6.2f}% "
+        f"{100 * s.exact_way:>8.2f}% "
         f"{s.exact_skipped:>6d} {s.error_p50_m:>7.2f} {s.error_p90_m:>7.2f} {100 * s.near:>6.2f}%"
     )
     sys.stdout.flush()
@@ -711,7 +736,8 @@ def run_embedded(args: argparse.Namespace) -> int:
         "points/s per CPU second of the matching process, one core (meili: its valhalla_service, "
         f"1 worker); load average at start {load0[0]:.2f}, now {load1[0]:.2f} {load1[1]:.2f} "
         f"{load1[2]:.2f}\n"
-        "on route: the matched way was driven within +-3 s (on junction-internal truth rows: the "
+        "on route: the matched way was driven within +-3 s of driving time (standing time not "
+        "counted; (wall): +-3 s of wall-clock time; on truth rows with no known way: the "
         "nearest known ways before and after); exact way: the true way at that instant, "
         "(skip) fixes whose true way is unknown left out; err: matched vs true position (m); "
         f"on/near: on route or the matched way passes within {NEAR_M} m of the true position"
@@ -736,6 +762,11 @@ def run_embedded(args: argparse.Namespace) -> int:
         f"  {names[0]} on route >= 98%: semdrive {100 * sd.on_route:.2f}%"
         f" -> {'met' if sd.on_route >= 0.98 else 'MISSED'}"
     )
+    for where, per_map in results[names[0]]["semdrive"].items():
+        print(
+            f"  {names[0]} on route >= 98.5% on {where}: semdrive {100 * per_map.on_route:.2f}%"
+            f" -> {'met' if per_map.on_route >= 0.985 else 'MISSED'}"
+        )
     for name in names[1:]:
         if "meili" in matchers:
             a, b = overall[name]["semdrive"], overall[name]["meili"]

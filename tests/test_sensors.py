@@ -7,8 +7,8 @@ import pytest
 
 from semdrive.sensors.can import CanConfig, can_speed_kmh, steering_wheel_angle_deg
 from semdrive.sensors.gps import GpsConfig, simulate_gps
-from semdrive.sensors.trajectory import smooth_path
 from semdrive.world.ground_truth import distance_ahead_m
+from semdrive.world.path import PathSmoothing, curve_curvature, smooth_path
 
 
 def _circle(radius_m: float, clockwise: bool, n: int = 800) -> tuple[np.ndarray, np.ndarray]:
@@ -19,7 +19,7 @@ def _circle(radius_m: float, clockwise: bool, n: int = 800) -> tuple[np.ndarray,
 @pytest.mark.parametrize("clockwise", [False, True])
 def test_curvature_and_steering_sign_of_a_known_circle(clockwise: bool) -> None:
     x, y = _circle(50.0, clockwise)
-    path = smooth_path(x, y, np.zeros_like(x))
+    path = smooth_path(x, y, np.zeros_like(x), rate_hz=10.0)
     inner = path.curvature_1pm[100:-100]
     sign = -1 if clockwise else 1
     assert np.allclose(inner, sign / 50.0, rtol=0.02)
@@ -30,14 +30,40 @@ def test_curvature_and_steering_sign_of_a_known_circle(clockwise: bool) -> None:
 
 
 def test_polyline_kinks_are_smoothed_and_stops_do_not_divide_by_zero() -> None:
-    # a straight road with a 10 degree kink at x = 100, and a 3 s stop before it
-    x = np.concatenate([np.linspace(0, 100, 200), np.full(30, 100.0), 100 + np.arange(1, 200)])
-    y = np.concatenate([np.zeros(230), np.arange(1, 200) * np.tan(np.radians(10))])
-    path = smooth_path(x, y, np.zeros_like(x))
+    # a straight road with a 10 degree kink at x = 100, and a 6 s stop before it
+    x = np.concatenate([np.linspace(0, 100, 200), np.full(60, 100.0), 100 + np.arange(1, 200)])
+    y = np.concatenate([np.zeros(260), np.arange(1, 200) * np.tan(np.radians(10))])
+    path = smooth_path(x, y, np.zeros_like(x), rate_hz=10.0)
     assert np.isfinite(path.curvature_1pm).all()
     assert np.abs(path.curvature_1pm).max() < 0.1  # a kink is not an infinite curvature
     assert path.heading_rad[-1] == pytest.approx(np.radians(10), abs=1e-3)
-    assert np.ptp(path.curvature_1pm[200:230]) == 0  # held while stopped
+    assert np.ptp(path.curvature_1pm[220:240]) == 0  # held while stopped
+    assert np.ptp(path.x[220:240]) == 0
+
+
+def test_driven_path_smoothing_grows_with_speed_and_matches_the_planner() -> None:
+    """A 90 degree corner: the faster the car, the wider the driven curve; the planner's
+    curvature of the same corner at the same speed (``curve_curvature``) bounds the driven one."""
+    leg = np.arange(0.0, 60.0, 0.01)
+    corner_x = np.concatenate([leg, np.full(leg.size, 60.0)])
+    corner_y = np.concatenate([np.zeros(leg.size), leg])
+    smoothing = PathSmoothing(smoothing_s=0.35, min_smoothing_m=3.0)
+    peaks = {}
+    for speed in (3.0, 10.0):
+        s = np.arange(0.0, 119.0, speed / 10.0)  # positions at 10 Hz
+        x, y = (
+            np.interp(s, np.arange(corner_x.size) * 0.01, corner_x),
+            np.interp(s, np.arange(corner_y.size) * 0.01, corner_y),
+        )
+        driven = smooth_path(x, y, np.zeros_like(x), rate_hz=10.0, smoothing=smoothing)
+        _, planned = curve_curvature(corner_x, corner_y, float(smoothing.sigma_m(speed)))
+        peaks[speed] = driven.curvature_1pm.max()
+        # the planner never sees less curvature than the car then drives (it plans safely)
+        assert 0.75 * planned.max() < peaks[speed] <= 1.02 * planned.max()
+        cut_m = np.hypot(driven.x - x, driven.y - y).max()  # a sharp corner is cut
+        assert cut_m < 0.7 * smoothing.sigma_m(speed)
+    assert peaks[10.0] < 0.8 * peaks[3.0]
+    assert 1 / peaks[3.0] > 3.0  # even a sharp polyline corner is a drivable turn
 
 
 def test_steering_leads_the_path_by_the_lag() -> None:

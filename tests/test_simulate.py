@@ -31,8 +31,18 @@ def test_tiny_world_writes_drive360_recordings(tiny_world: Path) -> None:
 
 
 def test_tiny_world_is_plausible(tiny_world: Path) -> None:
-    report = plausibility_report(tiny_world)
+    cfg = to_dict(load_config("world_report"))
+    report = plausibility_report(tiny_world, cfg["human_limits"], cfg["definitions"])
     assert report["red_light_crossings"] == 0
+    # the ego drives within human limits on both maps, every profile (40 s routes: no
+    # turn statistics to speak of, so only the accelerations are asserted)
+    assert set(report["driving"]) >= {"all", "helsinki", "countryside"}
+    for scope, figures in report["driving"].items():
+        assert figures["lateral_accel_mps2"]["max"] <= 5.0, scope
+        assert figures["decel_p99_mps2"] <= 3.5, scope
+    checks = {(c["check"], c["scope"]): c["pass"] for c in report["human_checks"]}
+    assert checks[("lateral_accel_p99_mps2", "helsinki")]
+    assert checks[("red_light_crossings", "all")]
     assert report["hours"] == pytest.approx(80 / 3600, rel=0.02)
     assert 2.0 < report["gps_error_m_at_fix"]["p50"] < 8.0
     for limit, speeds in report["speed_kmh_by_limit"].items():

@@ -26,12 +26,38 @@ traffic:
   pedestrians_per_hour_per_km2: 1500
   lanechange_duration_s: 3.0   # continuous lane changes (no lateral jumps)
 
-# Human driver profiles of the ego (SUMO vType attributes). One per chapter, cycled.
+# Human driver profiles of the ego, one per chapter, cycled. `sumo`: SUMO vType attributes
+# (desired speed factor, headway tau, acceleration, deceleration, imperfection sigma, gap);
+# `lateral_accel_mps2`: the lateral-acceleration budget in curves and turns at low speed
+# (falling with speed, see human_driving.lateral_budget); `curve_decel_mps2`: how hard the
+# driver brakes into a curve or turn.
 driver_profiles:
-  calm:     {speedFactor: 0.92, tau: 1.8, accel: 1.8, decel: 3.0, sigma: 0.3, minGap: 3.0}
-  normal:   {speedFactor: 1.00, tau: 1.3, accel: 2.4, decel: 4.0, sigma: 0.5, minGap: 2.5}
-  sporty:   {speedFactor: 1.10, tau: 1.0, accel: 3.2, decel: 5.0, sigma: 0.4, minGap: 2.0}
-  hesitant: {speedFactor: 0.85, tau: 2.2, accel: 1.4, decel: 2.6, sigma: 0.7, minGap: 3.5}
+  calm:
+    sumo: {speedFactor: 0.92, tau: 1.8, accel: 1.8, decel: 2.5, sigma: 0.3, minGap: 3.0}
+    lateral_accel_mps2: 1.8
+    curve_decel_mps2: 1.5
+  normal:
+    sumo: {speedFactor: 1.00, tau: 1.3, accel: 2.4, decel: 3.0, sigma: 0.5, minGap: 2.5}
+    lateral_accel_mps2: 2.3
+    curve_decel_mps2: 2.0
+  sporty:
+    sumo: {speedFactor: 1.10, tau: 1.0, accel: 3.2, decel: 3.5, sigma: 0.4, minGap: 2.0}
+    lateral_accel_mps2: 2.9
+    curve_decel_mps2: 2.5
+  hesitant:
+    sumo: {speedFactor: 0.85, tau: 2.2, accel: 1.4, decel: 2.3, sigma: 0.7, minGap: 3.5}
+    lateral_accel_mps2: 1.6
+    curve_decel_mps2: 1.5
+
+# How every profile drives a path (semdrive.world.path, semdrive.world.ego_speed).
+human_driving:
+  path:                          # the lane path smoothed as a driver does:
+    smoothing_s: 0.35            #   Gaussian of 0.35 s of driving (7.8 m at 80 km/h)
+    min_smoothing_m: 3.0         #   and at least 3 m (no turn tighter than a car can do)
+  lateral_budget:                # naturalistic studies: drivers accept less at speed
+    full_below_mps: 5.0
+    high_speed_mps: 25.0
+    high_speed_factor: 0.65      # 65 % of the low-speed budget from 90 km/h on
 
 sensors:
   rate_hz: 10

@@ -35,9 +35,13 @@ def _simulate(args: argparse.Namespace) -> int:
 def _world_report(args: argparse.Namespace) -> int:
     from semdrive.world.plausibility import plausibility_report
 
-    report = plausibility_report(args.out_dir)
+    cfg = to_dict(load_config("world_report", args.overrides))
+    report = plausibility_report(args.out_dir, cfg["human_limits"], cfg["definitions"])
     print(json.dumps(report, indent=2))
-    return 0 if report["red_light_crossings"] == 0 else 1
+    for check in report["human_checks"]:
+        if not check["pass"]:
+            log.warning("human limit missed: %s", check)
+    return 0 if report["human_checks_passed"] else 1
 
 
 def _matching(args: argparse.Namespace) -> int:
@@ -131,9 +135,13 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.set_defaults(run=_simulate)
 
     report = sub.add_parser(
-        "world-report", help="plausibility of a simulated world against its ground truth"
+        "world-report",
+        help="plausibility of a simulated world against its ground truth and human limits",
     )
     report.add_argument("out_dir", help="the simulate stage's out_dir, e.g. data/embedded")
+    report.add_argument(
+        "overrides", nargs="*", help="Hydra overrides of conf/world_report.yaml (human limits)"
+    )
     report.set_defaults(run=_world_report)
 
     for name, run, text in (

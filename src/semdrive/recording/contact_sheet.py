@@ -2,7 +2,7 @@
 
 Frames are picked from the ground truth to show the situations the paper is
 about: approaching a red and a green traffic light, a pedestrian crossing,
-a winding countryside road, an intersection, and following a vehicle.
+a winding countryside road, a turn at a junction, and following a vehicle.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def _pick_frames(table: pd.DataFrame, rows: int, seed: int) -> list[tuple[str, p
         ("red light ahead", table.traffic_light_state.eq("r") & light_near),
         ("green light ahead", table.traffic_light_state.eq("g") & light_near & moving),
         ("crossing ahead", table.distance_to_crossing_m.lt(25) & city),
-        ("intersection", table.distance_to_intersection_m.lt(15) & moving),
+        ("turning at a junction", table.canSteering.abs().gt(150) & moving),
         ("city street", city & moving),
         ("winding road", table.curvature_1pm.abs().gt(0.01) & table.speed_limit_kmh.eq(80)),
         ("countryside", ~city & moving),

@@ -1,7 +1,7 @@
 """CAN bus of the embedded world: steering-wheel angle and speed.
 
 The steering-wheel angle is derived from the curvature of the smoothed
-driven path (``semdrive.sensors.trajectory``): a kinematic bicycle model gives
+driven path (``semdrive.world.path``): a kinematic bicycle model gives
 the road-wheel angle ``delta = atan(wheelbase * curvature)`` and the steering
 ratio turns it into a steering-wheel angle. The driver turns the wheel *before* the car
 follows, so the wheel angle leads the path curvature by ``lag_s``.

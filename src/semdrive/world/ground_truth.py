@@ -17,6 +17,8 @@ import osmium
 from pyproj import Transformer
 from scipy.spatial import cKDTree
 
+from semdrive.maps.roadmap import RoadMap
+
 DISTANCE_CAP_M = 250.0
 # Highway classes whose junctions count as intersections (service roads and
 # driveways are left out: a car park entrance is not a junction a driver plans for).
@@ -124,4 +126,33 @@ def distances_along_path(
         )
         events = _pass_distances_m(path_xy, path_s, pts_xy, PASS_RADIUS_M[kind])
         out[kind] = distance_ahead_m(path_s, events)
+    return out
+
+
+JUNCTION_WAY_RADIUS_M = 15.0  # how far from the car a junction row looks for its OSM way
+
+
+def junction_ways(
+    road_map: RoadMap, lat: np.ndarray, lon: np.ndarray, heading_rad: np.ndarray
+) -> np.ndarray:
+    """The OSM way under each position, by geometry: for rows inside a SUMO junction, which
+    SUMO builds from several short OSM ways (``--junctions.join``) and so names no way.
+
+    Each row takes the nearest drivable OSM edge whose direction is within 90° of the car's
+    heading (``heading_rad``: mathematical, in the same metre frame as the road map), else the
+    nearest edge; -1 where no edge is within ``JUNCTION_WAY_RADIUS_M``."""
+    out = np.full(len(lat), -1, dtype=np.int64)
+    if len(lat) == 0:
+        return out
+    x, y = road_map.to_xy(np.asarray(lat, float), np.asarray(lon, float))
+    cand = road_map.query_edges(x, y, JUNCTION_WAY_RADIUS_M)
+    if len(cand) == 0:
+        return out
+    _, _, edge_heading = road_map.point_at(cand.edge, cand.offset_m)
+    turn = np.abs(np.angle(np.exp(1j * (edge_heading - np.asarray(heading_rad)[cand.point]))))
+    # rank: same direction first, then distance (candidates come sorted by point, distance)
+    rank = np.lexsort((cand.distance_m, turn > np.pi / 2, cand.point))
+    first = np.concatenate([[True], np.diff(cand.point[rank]) != 0])
+    best = rank[first]
+    out[cand.point[best]] = road_map.edge_way_id[cand.edge[best]]
     return out

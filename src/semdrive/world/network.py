@@ -13,8 +13,12 @@ from __future__ import annotations
 import os
 import re
 import subprocess
-from collections.abc import Sequence
+import xml.etree.ElementTree as ET
+from collections.abc import Callable, Sequence
 from pathlib import Path
+
+import numpy as np
+from pyproj import Transformer
 
 # OSM typemaps shipped with SUMO (files in $SUMO_HOME/data/typemap).
 TYPEMAPS = ("osmNetconvert.typ.xml", "osmNetconvertPedestrians.typ.xml")
@@ -50,8 +54,15 @@ NETCONVERT_OPTIONS: tuple[str, ...] = (
     "--remove-edges.isolated",
     "--keep-edges.components",
     "1",
-    # No U-turns at ordinary junctions (drivers do not turn around at every crossing).
-    "--no-turnarounds.except-deadend",
+    # No U-turns at all: drivers do not turn around at every crossing, and SUMO would drive
+    # the turnaround at a dead end as a loop of a metre's radius (no car can; a human makes
+    # a three-point turn). Dead-end stubs then lie outside the strongly connected part of
+    # the net that the ego's routes use.
+    "--no-turnarounds",
+    # Junction turns at a human lateral acceleration (netconvert's default 5.5 m/s² takes a
+    # 90° town turn at 25 km/h); the ego's own plan is stricter (semdrive.world.ego_speed).
+    "--junctions.limit-turn-speed",
+    "3.0",
     # Keep OSM ids/names as edge params (origId, name) for debugging and the road map.
     "--output.original-names",
     "--output.street-names",
@@ -151,3 +162,22 @@ def osm_way_id_of_edge(edge_id: str) -> int | None:
         return None
     match = _WAY_ID.match(edge_id)
     return int(match.group(1)) if match else None
+
+
+def net_to_lonlat(net_path: str | os.PathLike[str]) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
+    """SUMO net metres -> WGS84 (lon, lat), from the net's ``<location>`` (its projection and
+    offset), as SUMO's own ``simulation.convertGeo`` does; for positions SUMO did not report
+    (the smoothed driven path)."""
+    for _, element in ET.iterparse(str(net_path), events=("start",)):
+        if element.tag == "location":
+            location = element.attrib
+            break
+    else:
+        raise ValueError(f"{net_path}: no <location> element (not a SUMO net?)")
+    off_x, off_y = (float(v) for v in location["netOffset"].split(","))
+    to_wgs84 = Transformer.from_crs(location["projParameter"], "EPSG:4326", always_xy=True)
+
+    def convert(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return to_wgs84.transform(np.asarray(x) - off_x, np.asarray(y) - off_y)
+
+    return convert

@@ -23,19 +23,23 @@ import numpy as np
 import pandas as pd
 
 from semdrive.io import atomic_path, write_csv, write_json
+from semdrive.maps.roadmap import RoadMap
 from semdrive.recording.writer import RouteWriter
 from semdrive.sensors.camera import CameraRenderer, sample_photometric
 from semdrive.sensors.can import CanConfig, can_speed_kmh, steering_wheel_angle_deg
 from semdrive.sensors.gps import GpsConfig, simulate_gps
 from semdrive.sensors.scene import StaticScene
-from semdrive.sensors.trajectory import smooth_path
+from semdrive.world.ego_speed import HumanDriving
 from semdrive.world.ground_truth import (
     DISTANCE_CAP_M,
     OsmPointFeatures,
     distances_along_path,
+    junction_ways,
     read_point_features,
 )
+from semdrive.world.network import net_to_lonlat
 from semdrive.world.osm_sources import MapSource, prepare_map
+from semdrive.world.path import smooth_path
 from semdrive.world.probes import free_flow_table
 from semdrive.world.state import WorldFrame
 from semdrive.world.traffic import count_red_light_crossings, edge_data_path, simulate_route
@@ -94,7 +98,29 @@ def simulate_one_route(job: RouteJob) -> dict[str, Any]:
     simulated = time.perf_counter()
 
     table = _frames_to_table(frames)
-    path = smooth_path(table.x.to_numpy(), table.y.to_numpy(), table.sumo_heading_rad.to_numpy())
+    # the driven path: SUMO's lane path smoothed as a driver drives it (semdrive.world.path);
+    # camera, CAN and ground truth all see this one path
+    path = smooth_path(
+        table.x.to_numpy(),
+        table.y.to_numpy(),
+        table.sumo_heading_rad.to_numpy(),
+        float(sensors["rate_hz"]),
+        HumanDriving.from_config(world.get("human_driving")).path,
+    )
+    table["x"], table["y"] = path.x, path.y
+    lon, lat = net_to_lonlat(job.map_source.net_path)(path.x, path.y)
+    table["true_latitude"], table["true_longitude"] = lat, lon
+    on_junction = table["true_osm_way_id"].isna().to_numpy()
+    if on_junction.any():  # SUMO names no OSM way inside a junction: label by geometry
+        ways = junction_ways(
+            RoadMap.from_osm(job.map_source.osm_path),
+            lat[on_junction],
+            lon[on_junction],
+            path.heading_rad[on_junction],
+        )
+        labelled = table["true_osm_way_id"].to_numpy(dtype=object)
+        labelled[on_junction] = [w if w >= 0 else pd.NA for w in ways]
+        table["true_osm_way_id"] = pd.array(labelled, dtype="Int64")
     can_cfg = CanConfig(**sensors["can"])
     steering = steering_wheel_angle_deg(path.curvature_1pm, can_cfg, sensors["rate_hz"], sensor_rng)
     speed_kmh = can_speed_kmh(table.speed_mps.to_numpy(), can_cfg, sensor_rng)
@@ -142,8 +168,8 @@ def simulate_one_route(job: RouteJob) -> dict[str, Any]:
         for i, frame in enumerate(frames):
             t0 = time.perf_counter()
             rgb, label = renderer.render(
-                frame.ego_x,
-                frame.ego_y,
+                float(path.x[i]),
+                float(path.y[i]),
                 float(path.heading_rad[i]),
                 frame.agents,
                 frame.signal_states,

@@ -26,16 +26,20 @@ Why it is built this way:
   background vehicles that wait longer than ``background_max_wait_s`` are removed (gridlock
   breaker), and when the ego itself waits ``ego_unblock_after_s`` without a red light
   ahead, the stopped vehicles that block it are removed (and later it is rerouted). Its route
-  is extended to a far random reachable edge whenever less than ``EXTEND_AHEAD_M`` is left,
-  so it never arrives. Collisions only warn. Should it still disappear, it is re-inserted
+  is extended whenever less than ``EXTEND_AHEAD_M`` is left, so it never arrives: a walk
+  through the net's strongly connected core that turns at ``ego_turn_probability`` of the
+  junctions where it can (someone on errands), never turns around (the net has no
+  turnarounds, and no walk adds up to a U-turn through a junction cluster's short edges) and
+  avoids edges it drove recently. Collisions only warn. Should it still disappear, it is re-inserted
   where it was and a warning is logged.
-- **Human-like curve speed**: SUMO drives edges at their speed limit whatever their
-  curvature, which would take 80 km/h curves of radius 50 m flat out. The ego therefore caps
-  its speed (``vehicle.setMaxSpeed``) so that its lateral acceleration stays below
-  ``curve_lateral_accel_mps2`` × speedFactor² of its profile, braking for curves ahead at
-  half its profile's ``decel``.
-- **Driver profiles** (SUMO vType attributes from the config) switch per chapter
-  (``chapter = floor(t / chapter_s)``), cycling from a route-specific offset.
+- **Human curve and turn speeds**: SUMO drives edges at their speed limit whatever their
+  curvature, and junction turns at netconvert's turn-speed limit. The ego therefore caps its
+  speed (``vehicle.setMaxSpeed``) with a speed plan along its whole route, junction-internal
+  lanes included, that keeps its lateral acceleration within its profile's budget and brakes
+  into curves at its profile's curve deceleration (:mod:`semdrive.world.ego_speed`).
+- **Driver profiles** (``driver_profiles.<name>``: ``sumo`` vType attributes, the lateral
+  budget and the curve deceleration) switch per chapter (``chapter = floor(t / chapter_s)``),
+  cycling from a route-specific offset.
 - **Per-step cost** is kept low with subscriptions: one variable subscription for the ego,
   context subscriptions (vehicles, persons) around it, and signal states only for the few
   traffic lights near it. Measured (CPU time, SUMO + this module, 900 s routes of the
@@ -63,6 +67,14 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from semdrive.world.ego_speed import (
+    NO_SPEED_CAP_MPS,
+    CurveSpeedPlan,
+    DriverProfile,
+    HumanDriving,
+    driver_profiles,
+    route_geometry,
+)
 from semdrive.world.network import osm_way_id_of_edge
 from semdrive.world.osm_sources import MapSource
 from semdrive.world.state import AgentState, WorldFrame
@@ -72,10 +84,11 @@ log = logging.getLogger(__name__)
 EGO_ID = "ego"
 EXTEND_AHEAD_M = 800.0  # extend the ego's route when less than this is left
 MIN_EXTENSION_M = 500.0  # a route extension is at least this long
+RECENT_EDGES = 30  # the ego's route avoids edges it drove this recently
+UTURN_LOOKBACK_M = 30.0  # no route turns by more than MAX_TURN_DEG within this distance
+MAX_TURN_DEG = 135.0
 AREA_CELL_M = 200.0  # grid cell used to measure the area a network covers
-CURVE_LOOKAHEAD_M = 250.0
 WALKS_PER_CELL = 6  # routed walks kept per 200 m cell and reused (routing is costly)
-NO_SPEED_CAP_MPS = 70.0
 
 # Background vehicle classes (SUMO vClass) and the kind reported to the camera.
 VEHICLE_CLASSES = {"car": "passenger", "truck": "truck", "bus": "bus", "motorcycle": "motorcycle"}
@@ -164,7 +177,7 @@ class TrafficSettings:
     agent_radius_m: float = 120.0  # agents reported in a frame
     signal_radius_m: float = 150.0  # traffic lights reported in a frame
     spawn_clearance_m: float = 150.0  # no vehicle departs this close to the ego
-    curve_lateral_accel_mps2: float = 3.0  # ego curve speed, × speedFactor² of the profile
+    ego_turn_probability: float = 0.3  # the ego turns at a junction where it can (errands)
     ego_unblock_after_s: float = 45.0  # ego standing this long (no red light): unblock it
     background_max_wait_s: float = 180.0  # background vehicles standing longer: removed
 
@@ -250,53 +263,13 @@ def profile_offset(route_spec: Mapping[str, Any], n_profiles: int) -> int:
 # Static network data (sumolib, read once per route)
 
 
-def _polyline_curve_speeds(
-    shape: list[tuple[float, float]], lateral_accel_mps2: float
-) -> tuple[list[float], list[float]]:
-    """Along-lane positions and the curve speed sqrt(a_lat / curvature) there, from the
-    heading change over a ±10 m window on a 5 m resampling (robust to short kinks)."""
-    pts = np.asarray(shape, dtype=float)
-    seg = np.hypot(*np.diff(pts, axis=0).T)
-    keep = np.concatenate([[True], seg > 1e-6])
-    pts = pts[keep]
-    if len(pts) < 3:
-        return [0.0], [NO_SPEED_CAP_MPS]
-    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
-    step_m = 5.0
-    s = np.arange(0.0, arc[-1] + 1e-9, step_m)
-    if len(s) < 5:
-        return [0.0], [NO_SPEED_CAP_MPS]
-    x = np.interp(s, arc, pts[:, 0])
-    y = np.interp(s, arc, pts[:, 1])
-    heading = np.unwrap(np.arctan2(np.diff(y), np.diff(x)))
-    heading = np.concatenate([heading, heading[-1:]])
-    half = 2  # ±10 m
-    lo = np.clip(np.arange(len(s)) - half, 0, len(s) - 1)
-    hi = np.clip(np.arange(len(s)) + half, 0, len(s) - 1)
-    span = np.maximum(s[hi] - s[lo], step_m)
-    curvature = np.abs(heading[hi] - heading[lo]) / span
-    with np.errstate(divide="ignore"):
-        v = np.sqrt(lateral_accel_mps2 / np.maximum(curvature, 1e-9))
-    v = np.minimum(v, NO_SPEED_CAP_MPS)
-    return s.tolist(), v.tolist()
-
-
-@dataclass
-class _CurveProfile:
-    """For one edge and braking rate b: positions s_i and suffix minima of v_i² + 2·b·s_i."""
-
-    s: list[float]
-    suffix_min: list[float]
-    length_m: float
-
-
 class _Network:
     """What the simulation needs to know about the net, precomputed once."""
 
     def __init__(self, net_path: Path) -> None:
         import sumolib
 
-        net = sumolib.net.readNet(str(net_path), withPrograms=False, withInternal=False)
+        net = sumolib.net.readNet(str(net_path), withPrograms=False, withInternal=True)
         self.sumolib_net = net
         self.edge_length: dict[str, float] = {}
         self.edge_lane_shape: dict[str, list[tuple[float, float]]] = {}
@@ -338,11 +311,21 @@ class _Network:
         # border of an extract
         core = _largest_strong_component(net)
         self.ego_edges = [e for e in ego_edges if e in core]
+        # directions at the start and end of each car edge (rad), for the U-turn rule
+        self.start_heading: dict[str, float] = {}
+        self.end_heading: dict[str, float] = {}
+        for eid, shape in self.edge_lane_shape.items():
+            (ax, ay), (bx, by) = shape[0], shape[1]
+            self.start_heading[eid] = math.atan2(by - ay, bx - ax)
+            (ax, ay), (bx, by) = shape[-2], shape[-1]
+            self.end_heading[eid] = math.atan2(by - ay, bx - ax)
+        # where the ego can go from each core edge: (following the road, turning)
+        self.ego_next: dict[str, tuple[list[str], list[str]]] = {
+            eid: _car_successors_by_kind(net.getEdge(eid), core) for eid in core
+        }
         self.drive_area_km2 = len(drive_cells) * (AREA_CELL_M / 1000.0) ** 2
         self.walk_area_km2 = len(walk_cells) * (AREA_CELL_M / 1000.0) ** 2
         self.bbox = bboxes
-        (x0, y0), (x1, y1) = net.getBBoxXY()
-        self.diagonal_m = math.hypot(x1 - x0, y1 - y0)
         self.walk_mid = np.asarray(walk_mid, dtype=float).reshape(-1, 2)
         self.walk_len = np.asarray([self.edge_length[e] for e in self.walkable], dtype=float)
         cell_keys = sorted(walk_cells)
@@ -377,23 +360,11 @@ class _Network:
                 self.tls_ids.append(tls.getID())
                 tls_xy.append(np.mean(np.asarray(stop_lines, dtype=float), axis=0))
         self.tls_xy = np.asarray(tls_xy, dtype=float).reshape(-1, 2)
-        self._curve_cache: dict[tuple[str, float, float], _CurveProfile] = {}
 
-    def curve_profile(self, edge_id: str, lateral_accel: float, brake: float) -> _CurveProfile:
-        key = (edge_id, lateral_accel, brake)
-        prof = self._curve_cache.get(key)
-        if prof is None:
-            shape = self.edge_lane_shape.get(edge_id)
-            length_m = self.edge_length.get(edge_id, 0.0)
-            if shape is None:
-                s, v = [0.0], [NO_SPEED_CAP_MPS]
-            else:
-                s, v = _polyline_curve_speeds(shape, lateral_accel)
-            vals = [vi * vi + 2.0 * brake * si for si, vi in zip(s, v, strict=True)]
-            suffix = list(itertools.accumulate(reversed(vals), min))[::-1]
-            prof = _CurveProfile(s, suffix, length_m)
-            self._curve_cache[key] = prof
-        return prof
+    def reverses(self, heading_rad: float, edge_id: str) -> bool:
+        """Whether entering ``edge_id`` turns by more than MAX_TURN_DEG from ``heading_rad``."""
+        turn = math.remainder(self.start_heading[edge_id] - heading_rad, math.tau)
+        return abs(turn) > math.radians(MAX_TURN_DEG)
 
     def near(self, edge_id: str, x: float, y: float, clearance_m: float) -> bool:
         """Whether the edge's bounding box comes within ``clearance_m`` of (x, y)."""
@@ -438,6 +409,20 @@ def _car_successors(edge: Any) -> list[str]:
         ):
             out.append(target.getID())
     return out
+
+
+def _car_successors_by_kind(edge: Any, allowed: set[str]) -> tuple[list[str], list[str]]:
+    """(follow, turn): the car successors of ``edge`` within ``allowed`` that go straight or
+    bend with the road, and those that turn left or right (sorted: deterministic)."""
+    follow, turn = set(), set()
+    for target, connections in edge.getOutgoing().items():
+        tid = target.getID()
+        if tid not in allowed:
+            continue
+        for c in connections:
+            if c.getFromLane().allows("passenger") and c.getToLane().allows("passenger"):
+                (turn if c.getDirection() in ("l", "r") else follow).add(tid)
+    return sorted(follow - turn), sorted(turn)
 
 
 def _largest_strong_component(net: Any) -> set[str]:
@@ -513,7 +498,7 @@ def edge_data_path(map_source: MapSource, route_name: str) -> Path:
 
 
 def _write_vtypes(
-    path: Path, profiles: Mapping[str, Mapping[str, Any]], edge_data: Path | None = None
+    path: Path, profiles: Mapping[str, DriverProfile], edge_data: Path | None = None
 ) -> None:
     """Background and ego vehicle types; SUMO fills the vClass defaults (size, speed).
 
@@ -527,8 +512,8 @@ def _write_vtypes(
     for kind, vclass in VEHICLE_CLASSES.items():
         lines.append(f'    <vType id="bg_{kind}" vClass="{vclass}" speedDev="0.1"/>')
     lines.append('    <vType id="bg_person" vClass="pedestrian" speedDev="0.15"/>')
-    for name, attrs in profiles.items():
-        attr_text = " ".join(f"{k}={quoteattr(str(v))}" for k, v in attrs.items())
+    for name, profile in profiles.items():
+        attr_text = " ".join(f"{k}={quoteattr(str(v))}" for k, v in profile.sumo.items())
         lines.append(f'    <vType id="ego_{name}" vClass="passenger" speedDev="0" {attr_text}/>')
     lines.append("</additional>")
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
@@ -558,10 +543,8 @@ class _Simulation:
         if self.duration_s <= 0 or self.chapter_s <= 0:
             raise ValueError("route: duration_s and chapter_s must be > 0")
         self.settings = TrafficSettings.from_config(world_cfg.get("traffic", {}) or {})
-        profiles = dict(world_cfg.get("driver_profiles") or {})
-        if not profiles:
-            raise ValueError("world config has no driver_profiles")
-        self.profiles = {str(k): dict(v) for k, v in profiles.items()}
+        self.profiles = driver_profiles(world_cfg.get("driver_profiles"))
+        self.human = HumanDriving.from_config(world_cfg.get("human_driving"))
         self.profile_names = list(self.profiles)
         self.offset = profile_offset(route_spec, len(self.profile_names))
         self.seed = int(seed)
@@ -602,6 +585,11 @@ class _Simulation:
         self.ego_route_cum: list[float] = []
         self.current_type = ""
         self.speed_cap = NO_SPEED_CAP_MPS
+        self.plan: CurveSpeedPlan | None = None
+        self.plan_base = 0  # route index of the plan's first edge
+        self.plan_profile = ""
+        self.plan_front_m = 0.0  # the ego's front bumper along the plan
+        self.ego_length_m = 4.5
         self.last_unblock_t = -1e9
         self.last_speed_limit = 13.89
         self.started = False
@@ -891,25 +879,57 @@ class _Simulation:
         return self.profile_names[(self.offset + chapter) % len(self.profile_names)]
 
     def _extension(self, from_edge: str, min_m: float = MIN_EXTENSION_M) -> list[str] | None:
-        """A route from ``from_edge`` to a far random reachable edge (``from_edge`` first)."""
+        """A route of at least ``min_m`` from ``from_edge`` (``from_edge`` first): the ego
+        drives like someone on errands in town, turning at a junction with probability
+        ``ego_turn_probability`` where it can turn and following the road otherwise, and not
+        coming back to an edge it drove in its last ``RECENT_EDGES`` edges when it can avoid
+        it (no circling round a block). Only edges of the strongly connected core are used,
+        so the walk never runs into a dead end."""
         net = self.net
+        if from_edge not in net.ego_next:
+            return None
         rng = self.rng_ego
-        fx, fy = _midpoint(net.bbox[from_edge]) if from_edge in net.bbox else self.ego_xy
-        min_dist_m = min(1000.0, 0.5 * net.diagonal_m)
-        for attempt in range(40):
-            target = _choose(rng, net.ego_edges, net.ego_weights)
-            if target == from_edge:
-                continue
-            tx, ty = _midpoint(net.bbox[target])
-            if attempt < 30 and math.hypot(tx - fx, ty - fy) < min_dist_m:
-                continue
-            try:
-                route = self.ls.simulation.findRoute(from_edge, target, vType=self.current_type)
-            except self.ls.TraCIException:
-                continue
-            if len(route.edges) >= 2 and (route.length >= min_m or attempt >= 30):
-                return list(route.edges)
-        return None
+        route, length = [from_edge], 0.0
+        recent = [*self.ego_route[-RECENT_EDGES:], from_edge]
+        while length < min_m:
+            follow, turns = self._walk_options(route, recent)
+            if turns and (not follow or rng.random() < self.settings.ego_turn_probability):
+                nxt = turns[rng.randrange(len(turns))]
+            elif follow:
+                nxt = follow[rng.randrange(len(follow))]
+            else:
+                return None
+            route.append(nxt)
+            recent = [*recent[-RECENT_EDGES:], nxt]
+            length += net.edge_length.get(nxt, 0.0)
+        return route
+
+    def _walk_options(self, route: list[str], recent: list[str]) -> tuple[list[str], list[str]]:
+        """(follow, turn) successors of the route's last edge: preferably neither a U-turn
+        nor an edge driven recently, else no U-turn, else any."""
+        follow, turns = self.net.ego_next[route[-1]]
+        back = self._heading_behind(route)
+
+        def no_uturn(edge: str) -> bool:
+            return not self.net.reverses(back, edge)
+
+        for keep in (lambda e: no_uturn(e) and e not in recent, no_uturn):
+            kept = [e for e in follow if keep(e)], [e for e in turns if keep(e)]
+            if kept[0] or kept[1]:
+                return kept
+        return follow, turns
+
+    def _heading_behind(self, route: list[str]) -> float:
+        """The ego's heading ``UTURN_LOOKBACK_M`` back along the route (or on the last
+        edge, if it is that long): a junction cluster's short edges must not add up to a
+        U-turn."""
+        edges = [*self.ego_route, *route[1:]] if self.ego_route[-1:] == route[:1] else route
+        behind = 0.0
+        for eid in reversed(edges):
+            behind += self.net.edge_length.get(eid, 0.0)
+            if behind >= UTURN_LOOKBACK_M:
+                return self.net.end_heading[eid]
+        return self.net.end_heading[edges[0]]
 
     def _sumo_route(self) -> list[str]:
         # SUMO keeps the edges already driven in front of a replaced route (the route index
@@ -917,6 +937,8 @@ class _Simulation:
         return list(self.ls.vehicle.getRoute(EGO_ID))
 
     def _set_ego_route(self, edges: list[str]) -> None:
+        if edges != self.ego_route:
+            self.plan = None  # a new route: a new curve-speed plan
         self.ego_route = edges
         self.ego_route_cum = list(
             itertools.accumulate((self.net.edge_length.get(e, 0.0) for e in edges), initial=0.0)
@@ -949,7 +971,7 @@ class _Simulation:
                 depart="now",
                 departLane="best",
                 departPos="random_free",
-                departSpeed="max",
+                departSpeed="0",  # from standstill: its curve-speed plan starts with it
             )
             for _ in range(round(10.0 / self.settings.step_s)):
                 ls.simulationStep()
@@ -1062,32 +1084,33 @@ class _Simulation:
                 log.info("%s: reroute refused: %s", self.route_name, exc)
 
     def update_speed_cap(
-        self, chapter: int, road_id: str, route_index: int, lane_pos_m: float
+        self, chapter: int, road_id: str, route_index: int, lane_pos_m: float, speed_mps: float
     ) -> None:
-        """Cap the ego's speed for curves ahead (lateral acceleration limit, see module doc)."""
-        profile = self.profiles[self.profile_of(chapter)]
-        speed_factor = float(profile.get("speedFactor", 1.0))
-        lateral = self.settings.curve_lateral_accel_mps2 * speed_factor * speed_factor
-        brake = 0.5 * float(profile.get("decel", 4.5))
-        best_sq = NO_SPEED_CAP_MPS**2
-        route = self.ego_route
-        if road_id.startswith(":"):
-            k = route_index + 1
-            offset_m = 0.0  # (the few metres left on the junction are ignored)
+        """Cap the ego's speed with its curve-speed plan (see :mod:`semdrive.world.ego_speed`).
+
+        The plan covers the route from the edge the ego was on when it was made; it is made
+        again when the route or the driver profile changes. On a junction-internal lane the
+        position along the plan is dead-reckoned from the speed (the internal lanes of one
+        connection have positions of their own)."""
+        profile = self.profile_of(chapter)
+        on_junction = road_id.startswith(":")
+        if self.plan is None or self.plan_profile != profile:
+            if on_junction:
+                return  # wait for the next normal edge (a route is never replaced on a junction)
+            edges = self.ego_route[route_index:]
+            if not edges or edges[0] != road_id:
+                return
+            geometry = route_geometry(self.net.sumolib_net, edges)
+            self.plan = CurveSpeedPlan(geometry, self.profiles[profile].curve, self.human)
+            self.plan_base, self.plan_profile = route_index, profile
+        k = route_index - self.plan_base
+        starts = self.plan.geometry.edge_start_m
+        if on_junction or not 0 <= k < len(starts):
+            self.plan_front_m += speed_mps * self.settings.step_s
         else:
-            prof = self.net.curve_profile(road_id, lateral, brake)
-            i = bisect.bisect_left(prof.s, lane_pos_m - 2.5)
-            if i < len(prof.s):
-                best_sq = min(best_sq, prof.suffix_min[i] - 2.0 * brake * lane_pos_m)
-            k = route_index + 1
-            offset_m = prof.length_m - lane_pos_m
-        while k < len(route) and offset_m < CURVE_LOOKAHEAD_M:
-            prof = self.net.curve_profile(route[k], lateral, brake)
-            best_sq = min(best_sq, prof.suffix_min[0] + 2.0 * brake * offset_m)
-            offset_m += prof.length_m
-            k += 1
-        cap = math.sqrt(max(best_sq, 9.0))
-        if abs(cap - self.speed_cap) > 0.2 or (cap >= NO_SPEED_CAP_MPS) != (
+            self.plan_front_m = float(starts[k]) + lane_pos_m
+        cap = self.plan.allowed_mps(self.plan_front_m - self.ego_length_m)
+        if abs(cap - self.speed_cap) > 0.1 or (cap >= NO_SPEED_CAP_MPS) != (
             self.speed_cap >= NO_SPEED_CAP_MPS
         ):
             self.ls.vehicle.setMaxSpeed(EGO_ID, cap)
@@ -1219,7 +1242,7 @@ class _Simulation:
             if step % (5 * steps_per_s) == 0:
                 self.remove_stuck_background()
         self.insert_ego(chapter, planned)
-        ego_length_m = ls.vehicle.getLength(EGO_ID)
+        ego_length_m = self.ego_length_m = ls.vehicle.getLength(EGO_ID)
         n_frames = round(self.duration_s / s.step_s)
         last_edge, last_pos = "", 0.0
         for i in range(n_frames):
@@ -1231,6 +1254,7 @@ class _Simulation:
                     self.current_type = f"ego_{self.profile_of(chapter)}"
                     ls.vehicle.setType(EGO_ID, self.current_type)
                     self.speed_cap = -1.0  # force the curve cap to be re-applied
+                    # (the new profile gets a plan of its own at the next normal edge)
                 self._guarded(self.spawn_due, self.now())
                 ls.simulationStep()
                 if i % (5 * steps_per_s) == 0:
@@ -1263,7 +1287,9 @@ class _Simulation:
                 self._guarded(self.maybe_extend_route, road_id, route_index, lane_pos)
                 waiting_s = r[tc.VAR_WAITING_TIME]
                 self._guarded(self.unblock_ego, waiting_s, next_tls, road_id, nearby)
-            self._guarded(self.update_speed_cap, chapter, road_id, route_index, lane_pos)
+            self._guarded(
+                self.update_speed_cap, chapter, road_id, route_index, lane_pos, r[tc.VAR_SPEED]
+            )
             lon, lat = ls.simulation.convertGeo(ex, ey)
             yield WorldFrame(
                 time_s=round(t, 6),
