@@ -114,6 +114,24 @@ stages:
       metrics:
         - data/${world}/evaluation/${item}/metrics.json:
             cache: false
+  baseline:
+    cmd: semdrive baseline data_dir=data/${world} training_size=${size}
+    deps:
+      - conf/baseline.yaml
+      - src/semdrive/evaluation/baseline.py
+      - src/semdrive/evaluation/predict.py
+      - src/semdrive/evaluation/metrics.py
+      - src/semdrive/evaluation/drivelets.py
+      - src/semdrive/dataset/datamodule.py
+      - data/${world}/shards
+      - data/${world}/evaluation/drivelet_clusters.json
+    outs:
+      - data/${world}/evaluation/gbm_semantic/predictions.parquet
+      - data/${world}/evaluation/gbm_semantic/evaluation.json:
+          cache: false
+    metrics:
+      - data/${world}/evaluation/gbm_semantic/metrics.json:
+          cache: false
   ablation:
     cmd: semdrive ablation data_dir=data/${world} training_size=${size}
     deps:
@@ -152,4 +170,6 @@ stages:
       - reports/${world}/test_chapter.png:
           cache: false
       - reports/${world}/attention_traffic_light.png:
+          cache: false
+      - reports/${world}/learning_curves.png:
           cache: false

@@ -114,3 +114,20 @@ def test_ablation_ranks_groups_by_the_error_growth_without_them() -> None:
     ranking = rank_groups(results, "A_v_kmh2")
     assert [r["group"] for r in ranking] == [2, 5, 1, 4, 3, 6]
     assert ranking[0]["increase"] == 2.0 and ranking[-1]["increase"] == 0.0
+
+
+def test_gradient_boosting_driver_learns_a_function_of_the_map_vector() -> None:
+    from semdrive.evaluation.baseline import GradientBoostingDriver
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(1200, 6))
+    drivelets = np.stack(
+        [np.stack([40 * np.tanh(x[:, 0]) * h, 30 + 5 * x[:, 1] + h], axis=1) for h in (1, 2, 3)],
+        axis=1,
+    )  # (N, 3 horizons, steering and speed)
+    driver = GradientBoostingDriver(max_iter=60, random_state=0).fit(x[:900], drivelets[:900])
+    predicted = driver.predict(x[900:])
+    assert predicted.shape == (300, 3, 2)
+    error = ((predicted - drivelets[900:]) ** 2).mean(axis=0)
+    spread = drivelets[900:].var(axis=0)
+    assert (error < 0.1 * spread).all()  # explains over 90 % of every target's variance

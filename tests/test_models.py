@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import pytest
 import torch
 import torchvision
 from lightning.pytorch import LightningModule, Trainer
+from lightning.pytorch.callbacks import EarlyStopping
 from torch.utils.data import DataLoader
 
 from semdrive.models import (
@@ -34,6 +36,7 @@ from semdrive.training import (
     compose_experiment,
     make_deterministic,
 )
+from semdrive.training.schedule import WarmupCosine
 
 pytestmark = pytest.mark.filterwarnings(
     "ignore::lightning.fabric.utilities.warnings.PossibleUserWarning",
@@ -323,3 +326,34 @@ def test_discriminator_gives_one_logit_per_drivelet() -> None:
     assert logits.shape == (B,)
     hidden = [m.out_features for m in discriminator.mlp if isinstance(m, torch.nn.Linear)]
     assert hidden == [10, 10, 10, 1]
+
+
+def test_learning_rate_warms_up_then_decays_along_a_cosine() -> None:
+    schedule = WarmupCosine(warmup_fraction=0.1, min_factor=0.05)
+    factors = [schedule.factor(step, 100) for step in range(100)]
+    assert factors[0] == pytest.approx(0.1) and factors[9] == pytest.approx(1.0)
+    assert all(a <= b for a, b in itertools.pairwise(factors[:10]))  # warm-up rises
+    assert all(a >= b for a, b in itertools.pairwise(factors[10:]))  # then only falls
+    assert factors[55] == pytest.approx(0.05 + 0.95 * 0.5, abs=0.02)  # half-way: the middle
+    assert schedule.factor(99, 100) == pytest.approx(0.05, abs=1e-3)
+
+
+@pytest.mark.parametrize("name", ["maps_only", "humanlike"])
+def test_training_follows_the_schedule(name: str) -> None:
+    rates = ["model.lr=1e-3"] + (["model.discriminator_lr=1e-3"] if name == "humanlike" else [])
+    module = build(name, *rates, "model.warmup_fraction=0.25", "model.min_lr_factor=0.1")
+    trainer = fit(module, [tiny_batch(seed) for seed in range(4)], max_epochs=2)
+    rates = [opt.param_groups[0]["lr"] for opt in trainer.optimizers]
+    # 8 steps: 2 warm-up, 6 on the cosine; after the last one the rate is near the floor
+    assert all(rate == pytest.approx(1e-3 * WarmupCosine(0.25, 0.1).factor(8, 8)) for rate in rates)
+    assert all(rate < 2e-4 for rate in rates)
+
+
+def test_early_stopping_is_configured_by_the_size() -> None:
+    from semdrive.training.run import training_callbacks
+
+    cfg = compose_experiment("maps_only", size="embedded")
+    stops = [c for c in training_callbacks(cfg, Path("unused")) if isinstance(c, EarlyStopping)]
+    assert len(stops) == 1 and stops[0].monitor == "val/loss" and stops[0].patience == 2
+    cfg.size.early_stopping_patience = None
+    assert not any(isinstance(c, EarlyStopping) for c in training_callbacks(cfg, Path(".")))

@@ -14,6 +14,7 @@ from hydra import compose, initialize_config_dir
 from semdrive.config import conf_dir, load_config, to_dict
 from semdrive.dataset.shards import shards_stage
 from semdrive.maps.stages import annotate_recordings, match_recordings
+from semdrive.training.run import RUN_ID_FILE
 
 
 @pytest.fixture(scope="module")
@@ -147,6 +148,24 @@ def evaluated(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> di
             }.items()]
         ]  # fmt: skip
         metrics[experiment] = evaluate(load_config("evaluate", overrides))
+    from semdrive.evaluation.baseline import run_baseline  # the non-neural row
+
+    metrics["gbm_semantic"] = run_baseline(
+        load_config(
+            "baseline",
+            [
+                f"data_dir={tiny_shards}",
+                "training_size=tiny",
+                f"out_dir={tmp / 'eval' / 'gbm_semantic'}",
+                f"evaluation.clusters={clusters}",
+                f"mlflow.tracking_uri={cfg.mlflow.tracking_uri}",
+                "train_every_n_frames=1",
+                "test_every_n_frames=2",
+                "gbm.max_iter=20",
+                "gbm.early_stopping=false",
+            ],
+        )
+    )
     return {
         "dir": tmp,
         "metrics": metrics,
@@ -178,7 +197,10 @@ def test_evaluate_scores_subsets_and_logs_them_to_the_training_run(
         assert (table.filter(like="attention_").shape[1] == 19) == (experiment == "attention")
         written = json.loads((evaluated["dir"] / "eval" / experiment / "metrics.json").read_text())
         assert written == json.loads(json.dumps(metrics))
-        run_id = (evaluated["dir"] / experiment / "mlflow_run_id.txt").read_text().strip()
+        info = json.loads((evaluated["dir"] / "eval" / experiment / "evaluation.json").read_text())
+        run_id = info["mlflow_run_id"]
+        if experiment != "gbm_semantic":  # a network: into the run its training wrote
+            assert run_id == (evaluated["dir"] / experiment / RUN_ID_FILE).read_text().strip()
         mlflow.set_tracking_uri(evaluated["tracking_uri"])
         logged = mlflow.get_run(run_id).data.metrics
         assert logged["test/S/A_v_kmh2"] == pytest.approx(metrics["S"]["A_v_kmh2"])
@@ -187,7 +209,7 @@ def test_evaluate_scores_subsets_and_logs_them_to_the_training_run(
 
 @pytest.mark.slow
 def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated: dict) -> None:
-    from semdrive.evaluation.report import build_report
+    from semdrive.evaluation.report import build_report, latest_runs, learning_curves
 
     out = evaluated["dir"] / "report"
     build_report(
@@ -205,7 +227,7 @@ def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated:
     )
     table = pd.read_csv(out / "results.csv")
     # conf/report.yaml's order, then the constant prediction of the training mean
-    assert list(table.Model) == ["camera", "attention", "constant (training mean)"]
+    assert list(table.Model) == ["camera", "attention", "gbm_semantic", "constant (training mean)"]
     predictions = pd.read_parquet(evaluated["dir"] / "eval" / "camera" / "predictions.parquet")
     mean_kmh = json.loads((evaluated["dir"] / "clusters.json").read_text())["mean"][1]
     constant = table.set_index("Model").loc["constant (training mean)"]
@@ -215,9 +237,18 @@ def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated:
     camera = table.set_index("Model").loc["camera"]
     assert camera["S A_v ↓"] == pytest.approx(evaluated["metrics"]["camera"]["S"]["A_v_kmh2"])
     assert table.set_index("Model").loc["attention", "Attention"] == "✓"
+    gbm = table.set_index("Model").loc["gbm_semantic"]  # parts from its run's tag
+    assert gbm["SemMap"] == "✓" and not isinstance(gbm["Camera"], str)  # empty cell: NaN
+    assert gbm["S A_v ↓"] == pytest.approx(evaluated["metrics"]["gbm_semantic"]["S"]["A_v_kmh2"])
     markdown = (out / "results.md").read_text()
     assert re.search(r"\| camera +\| 1 +\| ✓ ", markdown)
-    for figure in ("tolerance_bands.png", "test_chapter.png", "attention_traffic_light.png"):
+    # learning curves: loss per epoch against the sequences seen (tiny: 1 epoch x 4 x 2)
+    runs = latest_runs(evaluated["tracking_uri"], "semdrive", ["camera"], str(tiny_shards), "tiny")
+    curves = learning_curves(evaluated["tracking_uri"], runs)["camera"]
+    assert curves["train"][0].tolist() == [8.0] and curves["val"][0].tolist() == [8.0]
+    assert all(v > 0 for split in ("train", "val") for v in curves[split][1])
+    figures = ("tolerance_bands.png", "test_chapter.png", "attention_traffic_light.png")
+    for figure in (*figures, "learning_curves.png"):
         assert (out / figure).stat().st_size > 5_000  # a drawn PNG, not an empty file
 
 
@@ -245,3 +276,19 @@ def test_ablation_ranks_the_six_feature_groups(tiny_shards: Path, evaluated: dic
         assert increases == sorted(increases, reverse=True)
     assert json.loads((out / "ablation.json").read_text())["ranking_text"]
     assert summary["runs"]["drop_3"]["dropped_group"] == 3
+
+
+def test_gradient_boosting_baseline_scores_the_test_split_like_a_model(
+    tiny_shards: Path, evaluated: dict
+) -> None:
+    out = evaluated["dir"] / "eval" / "gbm_semantic"
+    table = pd.read_parquet(out / "predictions.parquet")
+    camera = pd.read_parquet(evaluated["dir"] / "eval" / "camera" / "predictions.parquet")
+    # the same test samples as the networks, and the metrics recomputed from the table
+    assert table[["route", "chapter", "frame"]].equals(camera[["route", "chapter", "frame"]])
+    mse = ((table.pred_steering_deg_1s - table.human_steering_deg_1s) ** 2).mean()
+    assert evaluated["metrics"]["gbm_semantic"]["S"]["A_delta_deg2"] == pytest.approx(mse)
+    run_id = json.loads((out / "evaluation.json").read_text())["mlflow_run_id"]
+    run = mlflow.MlflowClient(evaluated["tracking_uri"]).get_run(run_id)
+    assert run.data.tags["experiment"] == "gbm_semantic" and run.data.tags["size"] == "tiny"
+    assert run.data.metrics["test/S/A_delta_deg2"] == pytest.approx(mse)

@@ -1,4 +1,4 @@
-# The LightningModule of the imitation-trained models (SmoothL1, Adam lr 1e-4), with the
+# The LightningModule of the imitation-trained models (SmoothL1, Adam with warm-up + cosine), with the
 # driving model under `net`. An experiment fills `net` from the submodule groups:
 #   model/camera (model.net.camera), model/segmentation (model.net.camera.masks),
 #   model/attention (model.net.camera.attention), model/map_encoder (model.net.visual_map),
@@ -8,7 +8,9 @@ defaults:
   - _self_
 
 _target_: semdrive.training.imitation.ImitationModule
-lr: 1.0e-4
+lr: 1.0e-4                  # peak rate of the schedule (the paper's Adam rate)
+warmup_fraction: 0.05       # linear warm-up over this share of the planned steps,
+min_lr_factor: 0.05         # then a half cosine down to this share of lr
 
 net:
   _target_: semdrive.models.driving.DrivingModel

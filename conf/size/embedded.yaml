@@ -17,3 +17,7 @@ epochs: 3
 # briefly trained models: see the README's results section.
 train_batches_per_epoch: 150
 val_batches_per_epoch: 25    # validation batches per epoch
+# Training stops when val/loss has not improved for this many validations (epochs); null =
+# never early. Cheap models may train longer: experiment name -> epochs (else `epochs`).
+early_stopping_patience: 2
+epochs_by_experiment: {}

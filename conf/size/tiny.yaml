@@ -11,3 +11,7 @@ batch_size: 2
 epochs: 1
 train_batches_per_epoch: 4
 val_batches_per_epoch: 2    # validation batches per epoch
+# Training stops when val/loss has not improved for this many validations (epochs); null =
+# never early. Cheap models may train longer: experiment name -> epochs (else `epochs`).
+early_stopping_patience: 2
+epochs_by_experiment: {}

@@ -97,6 +97,13 @@ def _clusters(args: argparse.Namespace) -> int:
     return 0
 
 
+def _baseline(args: argparse.Namespace) -> int:
+    from semdrive.evaluation.baseline import run_baseline
+
+    print(json.dumps(run_baseline(load_config("baseline", args.overrides)).get("S", {})))
+    return 0
+
+
 def _ablation(args: argparse.Namespace) -> int:
     from semdrive.evaluation.ablation import run_ablation
 
@@ -151,6 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("shards", _shards, "stage: WebDataset shards of sequence samples (conf/shards.yaml)"),
         ("clusters", _clusters, "stage: human drivelet clusters for H (conf/clusters.yaml)"),
         ("ablation", _ablation, "stage: feature-group ablation (conf/ablation.yaml)"),
+        ("baseline", _baseline, "stage: the non-neural gradient-boosting row (conf/baseline.yaml)"),
         ("report", _report, "stage: Table II and figures from MLflow (conf/report.yaml)"),
     ):
         stage = sub.add_parser(name, help=text)

@@ -248,3 +248,9 @@ class ShardDataModule(L.LightningDataModule):
     def test_dataloader(self) -> Iterator:
         """Every ``test_every_n_frames``-th frame of the test split (1: all of them)."""
         return self._loader("test", train=False, every_n_frames=self.test_every_n_frames)
+
+    def split_dataloader(self, split: str, every_n_frames: int = 1) -> Iterator:
+        """Every ``every_n_frames``-th sample of ``split`` exactly once, in shard order (no
+        resampling or shuffling): for models fitted outside Lightning, such as the
+        non-neural baseline."""
+        return self._loader(split, train=False, every_n_frames=every_n_frames)

@@ -70,14 +70,35 @@ def predict_table(
             {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
         )
         prediction = net(batch)
-        columns = _meta_columns(batch["meta"], subsets)
-        columns.update(_drivelet_columns("human", batch["target_raw"].cpu().numpy()))
-        columns.update(_drivelet_columns("pred", prediction.drivelet_real.cpu().numpy()))
+        columns = prediction_columns(
+            batch["meta"],
+            batch["target_raw"].cpu().numpy(),
+            prediction.drivelet_real.cpu().numpy(),
+            subsets,
+        )
         if prediction.attention is not None:
             weights = prediction.attention[:, -1].cpu().numpy()  # step t
             for c, name in enumerate(CITYSCAPES_CLASSES[: weights.shape[1]]):
                 columns[f"attention_{name.replace(' ', '_')}"] = weights[:, c]
         parts.append(pd.DataFrame(columns))
+    return sorted_table(parts)
+
+
+def prediction_columns(
+    meta: Sequence[Mapping[str, Any]],
+    human: np.ndarray,
+    predicted: np.ndarray,
+    subsets: Sequence[str] = ("S", "A", "B", "C"),
+) -> dict[str, Any]:
+    """The table's columns for a batch: where, subsets, distances, human and predicted
+    drivelets ((B, 3, 2) arrays of steering deg and speed km/h at t+1, t+2, t+3 s)."""
+    columns = _meta_columns(meta, subsets)
+    columns.update(_drivelet_columns("human", human))
+    columns.update(_drivelet_columns("pred", predicted))
+    return columns
+
+
+def sorted_table(parts: Sequence[pd.DataFrame]) -> pd.DataFrame:
     if not parts:
         raise ValueError("no samples to evaluate: the split is empty")
     table = pd.concat(parts, ignore_index=True)

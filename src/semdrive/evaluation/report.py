@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib.pyplot as plt  # headless: matplotlib picks the Agg backend itself
+import numpy as np
 import pandas as pd
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
@@ -91,7 +92,13 @@ def results_table(runs: dict[str, Any], size: str) -> pd.DataFrame:
             log.warning("no evaluated MLflow run for %s: left out of the table", name)
             continue
         cfg_id = run.data.tags.get("paper_model_id", "")
-        row: dict[str, Any] = {"Model": name, "Paper id": cfg_id, **model_parts(name, size)}
+        tagged = run.data.tags.get("model_parts")  # runs that are no Hydra experiment
+        parts = (
+            {c: json.loads(tagged).get(c, "") for c in PART_COLUMNS}
+            if tagged
+            else model_parts(name, size)
+        )
+        row: dict[str, Any] = {"Model": name, "Paper id": cfg_id, **parts}
         for subset, metric, header in METRIC_COLUMNS:
             row[header] = run.data.metrics.get(f"test/{subset}/{metric}")
         for situation in SITUATIONS:
@@ -246,6 +253,46 @@ def attention_figure(table: pd.DataFrame, name: str, path: Path, top: int = 6) -
     return name
 
 
+def learning_curves(
+    tracking_uri: str, runs: dict[str, Any]
+) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """Per model: train and validation loss (the epoch means logged by Lightning) against the
+    training sequences seen (optimiser steps x batch size) from its MLflow run."""
+    client = MlflowClient(tracking_uri=tracking_uri)
+    curves: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
+    for name, run in runs.items():
+        if run is None:
+            continue
+        batch = int(run.data.params.get("size.batch_size", 1))
+        curves[name] = {}
+        for split, key in (("train", "train/loss_epoch"), ("val", "val/loss")):
+            history = sorted(client.get_metric_history(run.info.run_id, key), key=lambda m: m.step)
+            steps = np.asarray([m.step for m in history], dtype=float)
+            # Lightning logs an epoch's mean at the index of its last step (0-based)
+            curves[name][split] = ((steps + 1) * batch, np.asarray([m.value for m in history]))
+    return curves
+
+
+def learning_curves_figure(
+    curves: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]], path: Path, caption: str
+) -> None:
+    figure, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
+    colours = plt.get_cmap("tab20").colors
+    for k, (name, by_split) in enumerate(curves.items()):
+        for ax, split in zip(axes, ("train", "val"), strict=True):
+            x, y = by_split[split]
+            if len(x):
+                ax.plot(x, y, marker="o", markersize=3, color=colours[k % 20], label=name)
+    for ax, split in zip(axes, ("training loss (epoch mean)", "validation loss"), strict=True):
+        ax.set_title(split)
+        ax.set_xlabel("training sequences seen")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("SmoothL1 imitation loss")
+    axes[1].legend(fontsize=8, ncol=2)
+    figure.suptitle(caption, fontsize=10)
+    _save(figure, path)
+
+
 def ablation_markdown(path: Path) -> str:
     if not path.is_file():
         return ""
@@ -293,6 +340,9 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
     written = {"table": str(out_dir / "results.md")}
     tolerance_figure(table, out_dir / "tolerance_bands.png", title)
     written["tolerance_bands"] = str(out_dir / "tolerance_bands.png")
+    curves = learning_curves(cfg.mlflow.tracking_uri, runs)
+    learning_curves_figure(curves, out_dir / "learning_curves.png", title)
+    written["learning_curves"] = str(out_dir / "learning_curves.png")
     if tables:
         chapter = chapter_figure(
             tables, list(cfg.chapter_models), cfg.get("chapter"), out_dir / "test_chapter.png"

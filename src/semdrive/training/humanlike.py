@@ -47,8 +47,10 @@ class HumanLikeModule(ImitationModule):
         discriminator_lr: float = 1e-4,
         adversarial_weight: float = 0.1,
         gradient_clip_val: float | None = 1.0,
+        warmup_fraction: float = 0.05,
+        min_lr_factor: float = 0.05,
     ) -> None:
-        super().__init__(net, lr)
+        super().__init__(net, lr, warmup_fraction, min_lr_factor)
         self.automatic_optimization = False
         self.discriminator = discriminator
         self.discriminator_lr = discriminator_lr
@@ -79,6 +81,8 @@ class HumanLikeModule(ImitationModule):
             g_loss = imitation["loss"] + self.adversarial_weight * adversarial
             self._update(generator_opt, g_loss)
 
+        for scheduler in self.lr_schedulers():  # manual optimisation steps them itself
+            scheduler.step()
         accuracy = 0.5 * ((human_logits > 0).float().mean() + (machine_logits < 0).float().mean())
         self._log_all(
             "train",
@@ -109,11 +113,12 @@ class HumanLikeModule(ImitationModule):
             )
         optimizer.step()
 
-    def configure_optimizers(self) -> list[torch.optim.Optimizer]:
-        return [
+    def configure_optimizers(self) -> tuple[list[torch.optim.Optimizer], list[dict]]:
+        optimizers = [
             torch.optim.Adam(trainable(self.net), lr=self.lr),
             torch.optim.Adam(trainable(self.discriminator), lr=self.discriminator_lr),
         ]
+        return optimizers, [self._step_schedule(opt) for opt in optimizers]
 
 
 def discriminator_accuracy(human_logits: Tensor, machine_logits: Tensor) -> Tensor:

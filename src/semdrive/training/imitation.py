@@ -1,11 +1,14 @@
 """Imitation learning: the LightningModule of the models without the human-like module.
 
 A thin wrapper: the :class:`~semdrive.models.driving.DrivingModel` owns the loss; this module
-adds the optimiser (Adam, lr 1e-4 as in the paper) and the logging, including the paper's
-accuracy metrics on the validation split in real units.
+adds the optimiser (Adam; the paper's lr 1e-4 by default) with a warm-up + cosine schedule
+(:mod:`semdrive.training.schedule`) and the logging, including the paper's accuracy metrics on
+the validation split in real units.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from lightning.pytorch import LightningModule
@@ -13,6 +16,7 @@ from torchmetrics import MeanSquaredError
 
 from semdrive.models.batch import DrivingBatch
 from semdrive.models.driving import DrivingModel, DrivingPrediction
+from semdrive.training.schedule import WarmupCosine
 
 
 class ImitationModule(LightningModule):
@@ -23,12 +27,19 @@ class ImitationModule(LightningModule):
     (km/h) squared).
     """
 
-    def __init__(self, net: DrivingModel, lr: float = 1e-4) -> None:
+    def __init__(
+        self,
+        net: DrivingModel,
+        lr: float = 1e-4,
+        warmup_fraction: float = 0.05,
+        min_lr_factor: float = 0.05,
+    ) -> None:
         super().__init__()
         # Submodules are saved in the state dict, not as hyper-parameters.
         self.save_hyperparameters(ignore=["net", "discriminator"])
         self.net = net
         self.lr = lr
+        self.schedule = WarmupCosine(warmup_fraction, min_lr_factor)
         self.val_mse_steering = MeanSquaredError()
         self.val_mse_speed = MeanSquaredError()
 
@@ -54,8 +65,15 @@ class ImitationModule(LightningModule):
         self.log("val/mse_speed_kmh2", self.val_mse_speed, batch_size=size)
         return prediction
 
-    def configure_optimizers(self) -> torch.optim.Optimizer:
-        return torch.optim.Adam(trainable(self.net), lr=self.lr)
+    def configure_optimizers(self) -> dict:
+        optimizer = torch.optim.Adam(trainable(self.net), lr=self.lr)
+        return {"optimizer": optimizer, "lr_scheduler": self._step_schedule(optimizer)}
+
+    def _step_schedule(self, optimizer: torch.optim.Optimizer) -> dict:
+        """The warm-up + cosine schedule over the trainer's planned steps, stepped per step."""
+        total = self.trainer.estimated_stepping_batches if self._trainer is not None else 1
+        total = int(total) if math.isfinite(total) else 1
+        return {"scheduler": self.schedule.scheduler(optimizer, total), "interval": "step"}
 
     def _log_all(self, stage: str, values: dict[str, torch.Tensor], batch: DrivingBatch) -> None:
         on_step = stage == "train"

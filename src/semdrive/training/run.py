@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
-from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.callbacks import EarlyStopping, LearningRateMonitor, ModelCheckpoint
 from lightning.pytorch.loggers import MLFlowLogger
 from omegaconf import DictConfig, OmegaConf, open_dict
 
@@ -79,6 +79,9 @@ def prepare(cfg: DictConfig) -> tuple[DictConfig, ShardDataModule, L.LightningMo
         )
     with open_dict(cfg):
         cfg.data.feature_dim = datamodule.feature_dim
+        by_experiment = cfg.size.get("epochs_by_experiment") or {}
+        if cfg.experiment.name in by_experiment:  # cheap models train for more epochs
+            cfg.trainer.max_epochs = int(by_experiment[cfg.experiment.name])
         masks = OmegaConf.select(cfg, "model.net.camera.masks")
         if masks is not None:
             checkpoint = Path(cfg.segmentation_checkpoint)
@@ -87,6 +90,26 @@ def prepare(cfg: DictConfig) -> tuple[DictConfig, ShardDataModule, L.LightningMo
                 log.warning("no segmentation checkpoint at %s: random segmentation", checkpoint)
     stats = NormalisationStats.from_normalisation(datamodule.normalisation)
     return cfg, datamodule, build_lightning_module(cfg, stats)
+
+
+def training_callbacks(cfg: DictConfig, checkpoint_dir: Path) -> list[L.Callback]:
+    """Checkpoints after every epoch (``last.ckpt`` for resuming), the learning rate into
+    MLflow, and early stopping on ``val/loss`` when ``size.early_stopping_patience`` is set
+    (its state is in the checkpoints, so a resumed run keeps counting)."""
+    callbacks: list[L.Callback] = [
+        ModelCheckpoint(
+            dirpath=checkpoint_dir,
+            filename="epoch{epoch:03d}",
+            save_last=True,
+            save_top_k=-1,
+            auto_insert_metric_name=False,
+        ),
+        LearningRateMonitor(logging_interval="step"),
+    ]
+    patience = cfg.size.get("early_stopping_patience")
+    if patience:
+        callbacks.append(EarlyStopping(monitor="val/loss", mode="min", patience=int(patience)))
+    return callbacks
 
 
 def train(cfg: DictConfig) -> dict[str, float]:
@@ -115,14 +138,10 @@ def train(cfg: DictConfig) -> dict[str, float]:
     if not resume:
         logger.log_hyperparams(_flat_params(cfg))
     run_id_file.write_text(logger.run_id + "\n")
-    checkpoints = ModelCheckpoint(
-        dirpath=checkpoint_dir, filename="epoch{epoch:03d}", save_last=True, save_top_k=-1,
-        auto_insert_metric_name=False,
-    )  # fmt: skip
     trainer = L.Trainer(
         **OmegaConf.to_container(cfg.trainer, resolve=True),
         logger=logger,
-        callbacks=[checkpoints],
+        callbacks=training_callbacks(cfg, checkpoint_dir),
         fast_dev_run=bool(cfg.fast_dev_run),
         default_root_dir=str(checkpoint_dir),
     )

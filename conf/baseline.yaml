@@ -1,0 +1,26 @@
+# `semdrive baseline [overrides]`: Table II's non-neural reference row, gradient boosting
+# (scikit-learn) on the K steps of the semantic map vector n_t; fitted on the training
+# split, scored on the test split like the networks (semdrive.evaluation.baseline).
+data_dir: data/embedded
+shards_dir: ${data_dir}/shards
+name: gbm_semantic                 # the experiment name of its MLflow run and report row
+training_size: embedded            # the size tag the report selects runs by
+train_every_n_frames: 2            # neighbouring frames are near-duplicates
+max_train_samples: null            # null = all of them
+test_every_n_frames: 10            # as the evaluate stage: one sample per second
+out_dir: ${data_dir}/evaluation/${name}
+gbm:                               # HistGradientBoostingRegressor, one per (horizon, signal)
+  max_iter: 300
+  learning_rate: 0.1
+  max_leaf_nodes: 31
+  l2_regularization: 0.0
+  early_stopping: true             # on 10 % of the training samples, inside scikit-learn
+  random_state: 0
+evaluation:
+  clusters: ${data_dir}/evaluation/drivelet_clusters.json
+  subsets: [S, A, B, C]
+  tolerance_radius_m: 80
+  tolerance_kmh: 3.6
+mlflow:
+  tracking_uri: sqlite:///mlflow.db
+  experiment_name: semdrive

@@ -1,0 +1,134 @@
+"""A non-neural reference row for Table II: gradient boosting on the semantic map vector.
+
+Next to the constant training mean (the floor), a row a network should at least match: a
+scikit-learn ``HistGradientBoostingRegressor`` per predicted value (steering and speed at
+t+1, t+2, t+3 s) on the K steps of the semantic map vector n_t of each training sample, the
+input of the paper's semantic map branch and nothing else (no camera, no render, no CAN). It
+is fitted on the training split, scored on the test split exactly as the networks are
+(:func:`semdrive.evaluation.metrics.evaluation_metrics` on the same prediction table), and
+logged to MLflow as one more experiment (``tags.experiment``), so ``semdrive report`` lists
+it like any model.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from typing import Any
+
+import mlflow
+import numpy as np
+import pandas as pd
+from omegaconf import DictConfig, OmegaConf
+from sklearn.ensemble import HistGradientBoostingRegressor
+
+from semdrive.dataset.datamodule import ShardDataModule
+from semdrive.evaluation.drivelets import DriveletClusters
+from semdrive.evaluation.metrics import evaluation_metrics, flat_metrics
+from semdrive.evaluation.predict import prediction_columns, sorted_table
+from semdrive.io import atomic_dir, write_json
+
+log = logging.getLogger(__name__)
+#: Table II's part columns of this row (the report reads them from the run's tag).
+MODEL_PARTS = {"SemMap": "✓"}
+
+
+def _samples(
+    batches: Any, limit: int | None = None
+) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]]]:
+    """(features (N, K*F), human drivelets (N, 3, 2) in real units, metas) of a loader."""
+    features, targets, metas = [], [], []
+    n = 0
+    for batch in batches:
+        features.append(batch["features"].reshape(len(batch["features"]), -1).numpy())
+        targets.append(batch["target_raw"].numpy())
+        metas.extend(batch["meta"])
+        n += len(batch["meta"])
+        if limit is not None and n >= limit:
+            break
+    if not features:
+        raise ValueError("no samples: the split is empty")
+    x, y = np.concatenate(features), np.concatenate(targets).astype(np.float64)
+    return (x[:limit], y[:limit], metas[:limit]) if limit is not None else (x, y, metas)
+
+
+class GradientBoostingDriver:
+    """One gradient-boosting regressor per (horizon, signal) of the drivelet."""
+
+    def __init__(self, **gbm: Any) -> None:
+        self.gbm = dict(gbm)
+        self.models: list[HistGradientBoostingRegressor] = []
+        self.shape: tuple[int, ...] = ()
+
+    def fit(self, x: np.ndarray, drivelets: np.ndarray) -> GradientBoostingDriver:
+        flat = drivelets.reshape(len(drivelets), -1)
+        self.models = [
+            HistGradientBoostingRegressor(**self.gbm).fit(x, flat[:, j])
+            for j in range(flat.shape[1])
+        ]
+        self.shape = drivelets.shape[1:]
+        return self
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        if not self.models:
+            raise RuntimeError("fit the baseline first")
+        return np.stack([m.predict(x) for m in self.models], axis=1).reshape(-1, *self.shape)
+
+
+def run_baseline(cfg: DictConfig) -> dict[str, dict[str, float]]:
+    """Fit on the training split, score the test split, write and log the metrics."""
+    started = time.perf_counter()
+    train = ShardDataModule(cfg.shards_dir, batch_size=256, renders=(), camera=False)
+    every = int(cfg.train_every_n_frames)
+    x, y, _ = _samples(train.split_dataloader("train", every), cfg.get("max_train_samples"))
+    gbm = OmegaConf.to_container(cfg.gbm, resolve=True)
+    driver = GradientBoostingDriver(**gbm).fit(x, y)
+    fitted = time.perf_counter()
+    test = ShardDataModule(
+        cfg.shards_dir, batch_size=256, renders=(), camera=False,
+        test_every_n_frames=int(cfg.test_every_n_frames),
+    )  # fmt: skip
+    x_test, human, metas = _samples(test.test_dataloader())
+    subsets = list(cfg.evaluation.subsets)
+    table = sorted_table(
+        [pd.DataFrame(prediction_columns(metas, human, driver.predict(x_test), subsets))]
+    )
+    metrics = evaluation_metrics(
+        table,
+        DriveletClusters.load(cfg.evaluation.clusters),
+        radius_m=float(cfg.evaluation.tolerance_radius_m),
+        tolerance_kmh=float(cfg.evaluation.tolerance_kmh),
+        subsets=subsets,
+    )
+    mlflow.set_tracking_uri(cfg.mlflow.tracking_uri)
+    mlflow.set_experiment(cfg.mlflow.experiment_name)
+    tags = {
+        "experiment": str(cfg.name),
+        "paper_model_id": "-",
+        "size": str(cfg.training_size),
+        "data_dir": str(cfg.data_dir),
+        "model_parts": json.dumps(MODEL_PARTS, ensure_ascii=False),
+        "evaluated_on": str(cfg.shards_dir),
+    }
+    with mlflow.start_run(run_name=str(cfg.name), tags=tags) as run:
+        mlflow.log_params({f"gbm.{k}": v for k, v in gbm.items()})
+        mlflow.log_params({"train_samples": len(x), "feature_width": x.shape[1]})
+        mlflow.log_metrics(flat_metrics(metrics))
+        run_id = run.info.run_id
+    with atomic_dir(cfg.out_dir) as tmp:
+        table.to_parquet(tmp / "predictions.parquet", index=False)
+        write_json(metrics, tmp / "metrics.json")
+        write_json(
+            {
+                "experiment": str(cfg.name),
+                "mlflow_run_id": run_id,
+                "train_samples": len(x),
+                "test_samples": len(table),
+                "fit_seconds": round(fitted - started, 1),
+                "config": OmegaConf.to_container(cfg, resolve=True),
+            },
+            tmp / "evaluation.json",
+        )
+    log.info("baseline %s: %s", cfg.name, json.dumps(metrics.get("S", {})))
+    return metrics
