@@ -63,25 +63,26 @@ stages:
     outs:
       - data/${world}/shards
   train:
-    foreach: ${experiments}
-    do:
-      cmd: >-
-        python src/train.py +experiment=${item} size=${size} data_dir=data/${world}
-        checkpoint_dir=checkpoints/${world}/${item}
-      deps:
-        - src/train.py
-        - conf/train.yaml
-        - conf/experiment/${item}.yaml
-        - conf/model
-        - conf/size/${size}.yaml
-        - src/semdrive/models
-        - src/semdrive/training
-        - src/semdrive/dataset/datamodule.py
-        - src/semdrive/perception/segmentation.py
-        - data/${world}/shards
-        - data/${world}/segmentation
-      outs:
-        - checkpoints/${world}/${item}
+    matrix:
+      experiment: ${experiments}
+      seed: ${seeds}
+    cmd: >-
+      python src/train.py +experiment=${item.experiment} size=${size} data_dir=data/${world}
+      seed=${item.seed} checkpoint_dir=checkpoints/${world}/${item.experiment}/seed${item.seed}
+    deps:
+      - src/train.py
+      - conf/train.yaml
+      - conf/experiment/${item.experiment}.yaml
+      - conf/model
+      - conf/size/${size}.yaml
+      - src/semdrive/models
+      - src/semdrive/training
+      - src/semdrive/dataset/datamodule.py
+      - src/semdrive/perception/segmentation.py
+      - data/${world}/shards
+      - data/${world}/segmentation
+    outs:
+      - checkpoints/${world}/${item.experiment}/seed${item.seed}
   clusters:
     cmd: semdrive clusters data_dir=data/${world}
     deps:
@@ -92,28 +93,30 @@ stages:
     outs:
       - data/${world}/evaluation/drivelet_clusters.json
   evaluate:
-    foreach: ${experiments}
-    do:
-      cmd: >-
-        python src/evaluate.py +experiment=${item} size=${size} data_dir=data/${world}
-        checkpoint_dir=checkpoints/${world}/${item}
-      deps:
-        - src/evaluate.py
-        - conf/evaluate.yaml
-        - src/semdrive/evaluation/predict.py
-        - src/semdrive/evaluation/metrics.py
-        - src/semdrive/evaluation/drivelets.py
-        - src/semdrive/evaluation/run.py
-        - data/${world}/shards
-        - data/${world}/evaluation/drivelet_clusters.json
-        - checkpoints/${world}/${item}
-      outs:
-        - data/${world}/evaluation/${item}/predictions.parquet
-        - data/${world}/evaluation/${item}/evaluation.json:
-            cache: false
-      metrics:
-        - data/${world}/evaluation/${item}/metrics.json:
-            cache: false
+    matrix:
+      experiment: ${experiments}
+      seed: ${seeds}
+    cmd: >-
+      python src/evaluate.py +experiment=${item.experiment} size=${size} data_dir=data/${world}
+      seed=${item.seed} checkpoint_dir=checkpoints/${world}/${item.experiment}/seed${item.seed}
+      evaluation.out_dir=data/${world}/evaluation/${item.experiment}/seed${item.seed}
+    deps:
+      - src/evaluate.py
+      - conf/evaluate.yaml
+      - src/semdrive/evaluation/predict.py
+      - src/semdrive/evaluation/metrics.py
+      - src/semdrive/evaluation/drivelets.py
+      - src/semdrive/evaluation/run.py
+      - data/${world}/shards
+      - data/${world}/evaluation/drivelet_clusters.json
+      - checkpoints/${world}/${item.experiment}/seed${item.seed}
+    outs:
+      - data/${world}/evaluation/${item.experiment}/seed${item.seed}/predictions.parquet
+      - data/${world}/evaluation/${item.experiment}/seed${item.seed}/evaluation.json:
+          cache: false
+    metrics:
+      - data/${world}/evaluation/${item.experiment}/seed${item.seed}/metrics.json:
+          cache: false
   baseline:
     cmd: semdrive baseline data_dir=data/${world} training_size=${size}
     deps:

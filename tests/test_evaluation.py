@@ -3,6 +3,8 @@ real model output)."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -131,3 +133,55 @@ def test_gradient_boosting_driver_learns_a_function_of_the_map_vector() -> None:
     error = ((predicted - drivelets[900:]) ** 2).mean(axis=0)
     spread = drivelets[900:].var(axis=0)
     assert (error < 0.1 * spread).all()  # explains over 90 % of every target's variance
+
+
+def _run(run_id: str, metrics: dict[str, float], **tags: str) -> SimpleNamespace:
+    """What the report reads of an MLflow run."""
+    return SimpleNamespace(
+        info=SimpleNamespace(run_id=run_id),
+        data=SimpleNamespace(metrics=metrics, tags={"paper_model_id": "1", **tags}, params={}),
+    )
+
+
+def test_table_two_reports_the_mean_and_spread_over_seeds() -> None:
+    from semdrive.evaluation.report import _markdown, results_table
+
+    seeds = [
+        _run(f"r{s}", {"test/S/A_delta_deg2": v, "test/S/H_percent": 40.0}, seed=str(s))
+        for s, v in enumerate([10.0, 12.0, 14.0])
+    ]
+    single = [_run("g", {"test/S/A_delta_deg2": 9.0}, model_parts='{"SemMap": "✓"}')]
+    table = results_table({"camera": seeds, "gbm_semantic": single, "render": []}, "tiny")
+    rows = table.set_index("Model")
+    assert list(rows.index) == ["camera", "gbm_semantic"]  # no runs: left out
+    assert rows.at["camera", "S A_δ ↓"] == pytest.approx(12.0)
+    assert rows.at["camera", "S A_δ ↓ ±"] == pytest.approx(2.0)  # sample std over 3 seeds
+    assert rows.at["camera", "Seeds"] == 3 and rows.at["camera", "MLflow run"] == "r0 r1 r2"
+    assert pd.isna(rows.at["gbm_semantic", "S A_δ ↓ ±"])  # one seed: no spread
+    assert rows.at["gbm_semantic", "SemMap"] == "✓" and rows.at["gbm_semantic", "Camera"] == ""
+    markdown = _markdown(table, {"S": 10}, "t")
+    assert "| 12 ± 2 " in markdown and "| 9 " in markdown
+
+
+def test_claims_hold_only_beyond_the_seeds_spread() -> None:
+    from semdrive.evaluation.report import claim_verdicts
+
+    def row(model: str, a_delta: float, spread: float, h: float = 30.0) -> dict:
+        return {"Model": model, "S A_δ ↓": a_delta, "S A_δ ↓ ±": spread, "S A_v ↓": 100.0,
+                "S A_v ↓ ±": None, "S H ↑": h, "S H ↑ ±": 1.0}  # fmt: skip
+
+    table = pd.DataFrame(
+        [row("camera", 1000.0, 30.0), row("semantic", 900.0, 40.0, h=30.0),
+         row("full", 960.0, 10.0), row("humanlike", 980.0, 5.0, h=31.0)]
+    )  # fmt: skip
+    verdicts = {v["claim"]: v for v in claim_verdicts(table)}
+    steering = verdicts["maps improve steering over the camera only"]
+    assert steering["models"] == "semantic vs camera"  # the best map model
+    assert steering["improvement"] == pytest.approx(100.0)
+    assert steering["spread"] == pytest.approx(50.0) and steering["verdict"] == "holds"
+    assert verdicts["maps improve speed over the camera only"]["verdict"] == "one seed: no spread"
+    gan = verdicts["the GAN raises human-likeness"]
+    assert gan["improvement"] == pytest.approx(1.0) and gan["verdict"] == "within the seeds' spread"
+    table.loc[table.Model == "humanlike", "S H ↑"] = 27.0
+    gan = {v["claim"]: v for v in claim_verdicts(table)}["the GAN raises human-likeness"]
+    assert gan["verdict"] == "does not hold"

@@ -244,7 +244,7 @@ def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated:
     assert re.search(r"\| camera +\| 1 +\| ✓ ", markdown)
     # learning curves: loss per epoch against the sequences seen (tiny: 1 epoch x 4 x 2)
     runs = latest_runs(evaluated["tracking_uri"], "semdrive", ["camera"], str(tiny_shards), "tiny")
-    curves = learning_curves(evaluated["tracking_uri"], runs)["camera"]
+    curves = learning_curves(evaluated["tracking_uri"], runs)["camera"][0]  # its one seed
     assert curves["train"][0].tolist() == [8.0] and curves["val"][0].tolist() == [8.0]
     assert all(v > 0 for split in ("train", "val") for v in curves[split][1])
     figures = ("tolerance_bands.png", "test_chapter.png", "attention_traffic_light.png")
@@ -292,3 +292,22 @@ def test_gradient_boosting_baseline_scores_the_test_split_like_a_model(
     run = mlflow.MlflowClient(evaluated["tracking_uri"]).get_run(run_id)
     assert run.data.tags["experiment"] == "gbm_semantic" and run.data.tags["size"] == "tiny"
     assert run.data.metrics["test/S/A_delta_deg2"] == pytest.approx(mse)
+
+
+def test_dvc_pipeline_trains_and_evaluates_every_experiment_for_every_seed() -> None:
+    """dvc.yaml's matrix stages follow params.yaml (the names `dvc repro` runs)."""
+    import subprocess
+
+    import yaml
+
+    repo = Path(__file__).resolve().parents[1]
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    listed = subprocess.run(
+        ["dvc", "stage", "list", "--name-only"], cwd=repo, capture_output=True, text=True
+    )
+    assert listed.returncode == 0, listed.stderr
+    stages = set(listed.stdout.split())
+    for experiment in params["experiments"]:
+        for seed in params["seeds"]:
+            assert {f"train@{experiment}-{seed}", f"evaluate@{experiment}-{seed}"} <= stages
+    assert {"simulate", "clusters", "baseline", "ablation", "report"} <= stages

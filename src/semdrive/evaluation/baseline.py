@@ -108,6 +108,7 @@ def run_baseline(cfg: DictConfig) -> dict[str, dict[str, float]]:
         "paper_model_id": "-",
         "size": str(cfg.training_size),
         "data_dir": str(cfg.data_dir),
+        "seed": str(gbm.get("random_state", 0)),
         "model_parts": json.dumps(MODEL_PARTS, ensure_ascii=False),
         "evaluated_on": str(cfg.shards_dir),
     }

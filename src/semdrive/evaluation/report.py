@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -64,7 +65,8 @@ def model_parts(name: str, size: str) -> dict[str, str]:
 def latest_runs(
     tracking_uri: str, experiment_name: str, experiments: Sequence[str], data_dir: str, size: str
 ) -> dict[str, Any]:
-    """The newest evaluated MLflow run per experiment name (``None`` where there is none)."""
+    """The newest evaluated MLflow run per experiment name and seed (``tags.seed``): a list
+    per experiment, one run per seed, empty where there is none."""
     client = MlflowClient(tracking_uri=tracking_uri)
     mlflow_experiment = client.get_experiment_by_name(experiment_name)
     if mlflow_experiment is None:
@@ -75,22 +77,34 @@ def latest_runs(
         order_by=["attributes.start_time DESC"],
         max_results=5000,
     )
-    out: dict[str, Any] = {name: None for name in experiments}
-    for run in runs:
+    out: dict[str, dict[str, Any]] = {name: {} for name in experiments}
+    for run in runs:  # newest first
         name = run.data.tags.get("experiment")
+        seed = run.data.tags.get("seed", "")
         evaluated = "test/S/A_v_kmh2" in run.data.metrics
         ablation = "ablation_dropped_group" in run.data.tags
-        if name in out and out[name] is None and evaluated and not ablation:
-            out[name] = run
-    return out
+        if name in out and evaluated and not ablation and seed not in out[name]:
+            out[name][seed] = run
+    return {name: [by_seed[k] for k in sorted(by_seed)] for name, by_seed in out.items()}
 
 
-def results_table(runs: dict[str, Any], size: str) -> pd.DataFrame:
+def _mean_std(runs: Sequence[Any], key: str) -> tuple[float | None, float | None]:
+    values = [r.data.metrics[key] for r in runs if key in r.data.metrics]
+    if not values:
+        return None, None
+    std = float(np.std(values, ddof=1)) if len(values) > 1 else None
+    return float(np.mean(values)), std
+
+
+def results_table(runs: dict[str, Sequence[Any]], size: str) -> pd.DataFrame:
+    """One row per experiment: the mean over its seeds' runs, and ``<column> ±`` the
+    standard deviation across them (empty with one seed)."""
     rows = []
-    for name, run in runs.items():
-        if run is None:
+    for name, seed_runs in runs.items():
+        if not seed_runs:
             log.warning("no evaluated MLflow run for %s: left out of the table", name)
             continue
+        run = seed_runs[0]
         cfg_id = run.data.tags.get("paper_model_id", "")
         tagged = run.data.tags.get("model_parts")  # runs that are no Hydra experiment
         parts = (
@@ -98,16 +112,98 @@ def results_table(runs: dict[str, Any], size: str) -> pd.DataFrame:
             if tagged
             else model_parts(name, size)
         )
-        row: dict[str, Any] = {"Model": name, "Paper id": cfg_id, **parts}
-        for subset, metric, header in METRIC_COLUMNS:
-            row[header] = run.data.metrics.get(f"test/{subset}/{metric}")
-        for situation in SITUATIONS:
-            row[f"{situation} within 1 m/s %"] = run.data.metrics.get(
-                f"test/{situation}/speed_within_1mps_percent"
-            )
-        row["MLflow run"] = run.info.run_id
+        row: dict[str, Any] = {"Model": name, "Paper id": cfg_id, **parts, "Seeds": len(seed_runs)}
+        columns = [(f"test/{subset}/{metric}", header) for subset, metric, header in METRIC_COLUMNS]
+        columns += [
+            (f"test/{situation}/speed_within_1mps_percent", f"{situation} within 1 m/s %")
+            for situation in SITUATIONS
+        ]
+        for key, header in columns:
+            row[header], row[f"{header} ±"] = _mean_std(seed_runs, key)
+        row["MLflow run"] = " ".join(r.info.run_id for r in seed_runs)
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A claim of the paper as a comparison of two Table II cells: the best of ``better``
+    against ``than`` in ``column``. It holds when the improvement is larger than the seeds'
+    spread (the std of the difference, sqrt(std_a² + std_b²))."""
+
+    text: str
+    better: tuple[str, ...]
+    than: str
+    column: str
+    higher_is_better: bool
+
+
+MAP_MODELS = ("full", "attention", "semantic")
+CLAIMS = (
+    Claim("maps improve steering over the camera only", MAP_MODELS, "camera", "S A_δ ↓", False),
+    Claim("maps improve speed over the camera only", MAP_MODELS, "camera", "S A_v ↓", False),
+    Claim("the camera-free model fails on speed", ("camera",), "maps_only", "S A_v ↓", False),
+    Claim(
+        "attention improves speed near traffic lights",
+        ("attention",),
+        "semantic",
+        "near_traffic_light within 1 m/s %",
+        True,
+    ),
+    Claim("the GAN raises human-likeness", ("humanlike",), "semantic", "S H ↑", True),
+    Claim("the GAN raises human-likeness (with attention)", ("full",), "attention", "S H ↑", True),
+)
+
+
+def claim_verdicts(table: pd.DataFrame) -> list[dict[str, Any]]:
+    """Each claim of ``CLAIMS`` judged on the table's means and seed spreads: ``holds``,
+    ``does not hold`` (the opposite, beyond the spread), ``within the seeds' spread``, or
+    ``one seed: no spread`` (the difference alone says nothing about significance)."""
+    rows = table.set_index("Model")
+    verdicts = []
+    for claim in CLAIMS:
+        column, sign = claim.column, 1.0 if claim.higher_is_better else -1.0
+        present = [m for m in claim.better if m in rows.index]
+        if not present or claim.than not in rows.index:
+            continue
+        # the best of the candidate models is the one the claim is about
+        a = max(present, key=lambda m: sign * float(rows.at[m, column]))
+        b = claim.than
+        diff = sign * (float(rows.at[a, column]) - float(rows.at[b, column]))
+        spreads = [rows.at[m, f"{column} ±"] for m in (a, b)]
+        if any(v is None or pd.isna(v) for v in spreads):
+            verdict, spread = "one seed: no spread", float("nan")
+        else:
+            spread = float(np.hypot(*spreads))
+            verdict = (
+                "holds" if diff > spread
+                else "does not hold" if diff < -spread
+                else "within the seeds' spread"
+            )  # fmt: skip
+        verdicts.append(
+            {"claim": claim.text, "models": f"{a} vs {b}", "column": column, "improvement": diff,
+             "spread": spread, "verdict": verdict}
+        )  # fmt: skip
+    return verdicts
+
+
+def _claims_markdown(verdicts: list[dict[str, Any]]) -> str:
+    if not verdicts:
+        return ""
+    lines = [
+        "\n\n## The paper's claims\n",
+        "Improvement of the first model over the second (positive = in the claimed direction), "
+        "against the seeds' spread (sqrt of the sum of both standard deviations squared).\n",
+        "| claim | models | column | improvement | spread | verdict |",
+        "|---|---|---|---|---|---|",
+    ]
+    for v in verdicts:
+        spread = "" if pd.isna(v["spread"]) else f"{v['spread']:.4g}"
+        lines.append(
+            f"| {v['claim']} | {v['models']} | {v['column']} | {v['improvement']:.4g} | "
+            f"{spread} | {v['verdict']} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def constant_baseline_row(predictions: pd.DataFrame, clusters_file: Path) -> dict[str, Any]:
@@ -120,6 +216,7 @@ def constant_baseline_row(predictions: pd.DataFrame, clusters_file: Path) -> dic
     metrics = evaluation_metrics(constant, clusters)
     row: dict[str, Any] = {"Model": "constant (training mean)", "Paper id": "-"}
     row.update(dict.fromkeys(PART_COLUMNS, ""))
+    row["Seeds"] = ""
     for subset, metric, header in METRIC_COLUMNS:
         row[header] = metrics.get(subset, {}).get(metric)
     for situation in SITUATIONS:
@@ -130,6 +227,8 @@ def constant_baseline_row(predictions: pd.DataFrame, clusters_file: Path) -> dic
 
 def _cell(column: str, value: object) -> object:
     """Percentages with one decimal, errors with four significant digits, gaps empty."""
+    if value is None:
+        return ""
     if not isinstance(value, float):
         return value
     if pd.isna(value):
@@ -138,9 +237,16 @@ def _cell(column: str, value: object) -> object:
 
 
 def _markdown(table: pd.DataFrame, counts: dict[str, int], title: str) -> str:
-    shown = table.drop(columns=["MLflow run"]).astype(object)
+    spreads = [c for c in table.columns if c.endswith(" ±")]
+    shown = table.drop(columns=["MLflow run", *spreads]).astype(object)
     for column in shown.columns:
-        shown[column] = [_cell(column, v) for v in shown[column]]
+        cells = [_cell(column, v) for v in shown[column]]
+        if f"{column} ±" in table:  # mean ± std across seeds
+            stds = [_cell(column, v) for v in table[f"{column} ±"]]
+            cells = [
+                f"{c} ± {d}" if c != "" and d != "" else c for c, d in zip(cells, stds, strict=True)
+            ]
+        shown[column] = cells
     count_text = ", ".join(f"{SUBSET_TITLES.get(k, k)} {v}" for k, v in counts.items())
     return (
         f"# {title}\n\nA_δ: MSE of the steering-wheel angle at t+1 s (deg²); A_v: MSE of the "
@@ -153,10 +259,15 @@ def _markdown(table: pd.DataFrame, counts: dict[str, int], title: str) -> str:
 
 
 def _predictions(evaluation_dir: Path, names: Sequence[str]) -> dict[str, pd.DataFrame]:
+    """Each model's prediction table for the figures: ``<name>/predictions.parquet``, or
+    under the pipeline's per-seed folders the lowest seed's (``<name>/seed<k>/``)."""
     tables = {}
     for name in names:
-        path = evaluation_dir / name / "predictions.parquet"
-        if path.is_file():
+        folder = evaluation_dir / name
+        seeds = sorted(folder.glob("seed*/predictions.parquet"), key=lambda p: p.parent.name)
+        candidates = [folder / "predictions.parquet", *seeds]
+        path = next((c for c in candidates if c.is_file()), None)
+        if path is not None:
             tables[name] = pd.read_parquet(path)
     return tables
 
@@ -254,35 +365,40 @@ def attention_figure(table: pd.DataFrame, name: str, path: Path, top: int = 6) -
 
 
 def learning_curves(
-    tracking_uri: str, runs: dict[str, Any]
-) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
-    """Per model: train and validation loss (the epoch means logged by Lightning) against the
-    training sequences seen (optimiser steps x batch size) from its MLflow run."""
+    tracking_uri: str, runs: dict[str, Sequence[Any]]
+) -> dict[str, list[dict[str, tuple[np.ndarray, np.ndarray]]]]:
+    """Per model and seed: train and validation loss (the epoch means logged by Lightning)
+    against the training sequences seen (optimiser steps x batch size), from MLflow."""
     client = MlflowClient(tracking_uri=tracking_uri)
-    curves: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
-    for name, run in runs.items():
-        if run is None:
-            continue
-        batch = int(run.data.params.get("size.batch_size", 1))
-        curves[name] = {}
-        for split, key in (("train", "train/loss_epoch"), ("val", "val/loss")):
-            history = sorted(client.get_metric_history(run.info.run_id, key), key=lambda m: m.step)
-            steps = np.asarray([m.step for m in history], dtype=float)
-            # Lightning logs an epoch's mean at the index of its last step (0-based)
-            curves[name][split] = ((steps + 1) * batch, np.asarray([m.value for m in history]))
+    curves: dict[str, list[dict[str, tuple[np.ndarray, np.ndarray]]]] = {}
+    for name, seed_runs in runs.items():
+        for run in seed_runs:
+            batch = int(run.data.params.get("size.batch_size", 1))
+            by_split = {}
+            for split, key in (("train", "train/loss_epoch"), ("val", "val/loss")):
+                history = client.get_metric_history(run.info.run_id, key)
+                history = sorted(history, key=lambda m: m.step)
+                steps = np.asarray([m.step for m in history], dtype=float)
+                # Lightning logs an epoch's mean at the index of its last step (0-based)
+                values = np.asarray([m.value for m in history])
+                by_split[split] = ((steps + 1) * batch, values)
+            curves.setdefault(name, []).append(by_split)
     return curves
 
 
 def learning_curves_figure(
-    curves: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]], path: Path, caption: str
+    curves: dict[str, list[dict[str, tuple[np.ndarray, np.ndarray]]]], path: Path, caption: str
 ) -> None:
+    """One line per model and seed (a model's seeds share its colour)."""
     figure, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
     colours = plt.get_cmap("tab20").colors
-    for k, (name, by_split) in enumerate(curves.items()):
-        for ax, split in zip(axes, ("train", "val"), strict=True):
-            x, y = by_split[split]
-            if len(x):
-                ax.plot(x, y, marker="o", markersize=3, color=colours[k % 20], label=name)
+    for k, (name, seeds) in enumerate(curves.items()):
+        for i, by_split in enumerate(seeds):
+            for ax, split in zip(axes, ("train", "val"), strict=True):
+                x, y = by_split[split]
+                label = name if i == 0 else None
+                if len(x):
+                    ax.plot(x, y, marker="o", markersize=3, color=colours[k % 20], label=label)
     for ax, split in zip(axes, ("training loss (epoch mean)", "validation loss"), strict=True):
         ax.set_title(split)
         ax.set_xlabel("training sequences seen")
@@ -334,10 +450,12 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
     title = f"Results on {cfg.data_dir} (size {cfg.training_size}), test split"
     write_csv(table, out_dir / "results.csv")
     markdown = _markdown(table, counts, title)
+    verdicts = claim_verdicts(table)
+    markdown += _claims_markdown(verdicts)
     markdown += ablation_markdown(Path(cfg.ablation_file))
     with atomic_path(out_dir / "results.md") as tmp:
         tmp.write_text(markdown)
-    written = {"table": str(out_dir / "results.md")}
+    written = {"table": str(out_dir / "results.md"), "claims": verdicts}
     tolerance_figure(table, out_dir / "tolerance_bands.png", title)
     written["tolerance_bands"] = str(out_dir / "tolerance_bands.png")
     curves = learning_curves(cfg.mlflow.tracking_uri, runs)

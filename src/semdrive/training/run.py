@@ -132,6 +132,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
             "paper_model_id": str(cfg.experiment.paper_model_id),
             "size": str(cfg.size.name),
             "data_dir": str(cfg.data_dir),
+            "seed": str(cfg.seed),  # the report's mean ± std runs over seeds
             **{str(k): str(v) for k, v in (cfg.mlflow.get("tags") or {}).items()},
         },
     )
