@@ -357,3 +357,19 @@ def test_early_stopping_is_configured_by_the_size() -> None:
     assert len(stops) == 1 and stops[0].monitor == "val/loss" and stops[0].patience == 2
     cfg.size.early_stopping_patience = None
     assert not any(isinstance(c, EarlyStopping) for c in training_callbacks(cfg, Path(".")))
+
+
+def test_the_learning_rate_sweep_gives_every_rate_its_own_run() -> None:
+    from hydra import compose, initialize_config_dir
+
+    from semdrive.config import conf_dir
+
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(
+            "train", ["+experiment=maps_only", "+hparams_search=lr"], return_hydra_config=True
+        )
+        rates = str(cfg.hydra.sweeper.params["model.lr"]).split(",")
+        job = compose("train", ["+experiment=maps_only", "+hparams_search=lr", "model.lr=3e-4"])
+    assert [float(r) for r in rates] == [1e-4, 3e-4, 1e-3, 3e-3]
+    assert job.checkpoint_dir == "checkpoints/lr_sweep/maps_only/lr0.0003"
+    assert job.mlflow.tags.sweep == "lr" and job.model.lr == pytest.approx(3e-4)

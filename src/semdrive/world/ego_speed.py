@@ -95,7 +95,7 @@ def _internal_chain(net: Any, connection: Any) -> list[list[tuple[float, float]]
     shapes = []
     via = connection.getViaLaneID()
     target = connection.getToLane().getID()
-    while via:
+    while via and len(shapes) < 8:  # (a chain has one or two lanes; never loop)
         lane = net.getLane(via)
         shapes.append(lane.getShape())
         nxt = [c for c in lane.getOutgoing() if c.getToLane().getID() == target]
