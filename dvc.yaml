@@ -118,23 +118,29 @@ stages:
       - data/${world}/evaluation/${item.experiment}/seed${item.seed}/metrics.json:
           cache: false
   baseline:
-    cmd: semdrive baseline data_dir=data/${world} training_size=${size}
-    deps:
-      - conf/baseline.yaml
-      - src/semdrive/evaluation/baseline.py
-      - src/semdrive/evaluation/predict.py
-      - src/semdrive/evaluation/metrics.py
-      - src/semdrive/evaluation/drivelets.py
-      - src/semdrive/dataset/datamodule.py
-      - data/${world}/shards
-      - data/${world}/evaluation/drivelet_clusters.json
-    outs:
-      - data/${world}/evaluation/gbm_semantic/predictions.parquet
-      - data/${world}/evaluation/gbm_semantic/evaluation.json:
-          cache: false
-    metrics:
-      - data/${world}/evaluation/gbm_semantic/metrics.json:
-          cache: false
+    foreach:                       # the row's name: with the CAN speed at t
+      gbm_semantic: false
+      gbm_semantic_can: true
+    do:
+      cmd: >-
+        semdrive baseline data_dir=data/${world} training_size=${size} name=${key}
+        can_speed=${item}
+      deps:
+        - conf/baseline.yaml
+        - src/semdrive/evaluation/baseline.py
+        - src/semdrive/evaluation/predict.py
+        - src/semdrive/evaluation/metrics.py
+        - src/semdrive/evaluation/drivelets.py
+        - src/semdrive/dataset/datamodule.py
+        - data/${world}/shards
+        - data/${world}/evaluation/drivelet_clusters.json
+      outs:
+        - data/${world}/evaluation/${key}/predictions.parquet
+        - data/${world}/evaluation/${key}/evaluation.json:
+            cache: false
+      metrics:
+        - data/${world}/evaluation/${key}/metrics.json:
+            cache: false
   ablation:
     cmd: semdrive ablation data_dir=data/${world} training_size=${size}
     deps:

@@ -4,6 +4,8 @@
 data_dir: data/embedded
 shards_dir: ${data_dir}/shards
 name: gbm_semantic                 # the experiment name of its MLflow run and report row
+can_speed: false                   # true (gbm_semantic_can): + the CAN speed at t, an upper
+                                   # reference that sees what a camera infers from motion
 training_size: embedded            # the size tag the report selects runs by
 train_every_n_frames: 2            # neighbouring frames are near-duplicates
 max_train_samples: null            # null = all of them

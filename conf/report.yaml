@@ -3,8 +3,8 @@
 data_dir: data/embedded
 training_size: embedded             # the training size whose runs are reported (MLflow tag)
 experiments: [xu2017, hecker2018, camera, render, maps_only, semantic, segmask, attention,
-  humanlike, full, gbm_semantic]   # table rows, in this order; missing runs are left out
-                             # (gbm_semantic: `semdrive baseline`, the non-neural row)
+  humanlike, full, gbm_semantic, gbm_semantic_can]   # table rows, in this order; missing
+  # runs are left out (gbm_*: `semdrive baseline`, the non-neural rows)
 evaluation_dir: ${data_dir}/evaluation
 clusters: ${evaluation_dir}/drivelet_clusters.json   # also gives the constant baseline's mean
 ablation_file: ${data_dir}/ablation/ablation.json

@@ -185,3 +185,20 @@ def test_claims_hold_only_beyond_the_seeds_spread() -> None:
     table.loc[table.Model == "humanlike", "S H ↑"] = 27.0
     gan = {v["claim"]: v for v in claim_verdicts(table)}["the GAN raises human-likeness"]
     assert gan["verdict"] == "does not hold"
+
+
+def test_the_upper_reference_adds_the_can_speed_at_t() -> None:
+    import torch
+
+    from semdrive.evaluation.baseline import _samples
+
+    batch = {
+        "features": torch.arange(12, dtype=torch.float32).reshape(2, 2, 3),  # B=2, K=2, F=3
+        "target_raw": torch.zeros(2, 3, 2),
+        "meta": [{"current": [5.0, 31.0]}, {"current": [-2.0, 47.5]}],
+    }
+    x, y, metas = _samples([batch])
+    x_can, _, _ = _samples([batch], can_speed=True)
+    assert x.shape == (2, 6) and y.shape == (2, 3, 2) and len(metas) == 2
+    assert x_can.shape == (2, 7) and x_can[:, -1].tolist() == [31.0, 47.5]
+    assert (x_can[:, :6] == x).all()

@@ -150,22 +150,25 @@ def evaluated(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> di
         metrics[experiment] = evaluate(load_config("evaluate", overrides))
     from semdrive.evaluation.baseline import run_baseline  # the non-neural row
 
-    metrics["gbm_semantic"] = run_baseline(
-        load_config(
-            "baseline",
-            [
-                f"data_dir={tiny_shards}",
-                "training_size=tiny",
-                f"out_dir={tmp / 'eval' / 'gbm_semantic'}",
-                f"evaluation.clusters={clusters}",
-                f"mlflow.tracking_uri={cfg.mlflow.tracking_uri}",
-                "train_every_n_frames=1",
-                "test_every_n_frames=2",
-                "gbm.max_iter=20",
-                "gbm.early_stopping=false",
-            ],
+    for name, can_speed in (("gbm_semantic", False), ("gbm_semantic_can", True)):
+        metrics[name] = run_baseline(
+            load_config(
+                "baseline",
+                [
+                    f"data_dir={tiny_shards}",
+                    "training_size=tiny",
+                    f"name={name}",
+                    f"can_speed={can_speed}",
+                    f"out_dir={tmp / 'eval' / name}",
+                    f"evaluation.clusters={clusters}",
+                    f"mlflow.tracking_uri={cfg.mlflow.tracking_uri}",
+                    "train_every_n_frames=1",
+                    "test_every_n_frames=2",
+                    "gbm.max_iter=20",
+                    "gbm.early_stopping=false",
+                ],
+            )
         )
-    )
     return {
         "dir": tmp,
         "metrics": metrics,
@@ -199,7 +202,7 @@ def test_evaluate_scores_subsets_and_logs_them_to_the_training_run(
         assert written == json.loads(json.dumps(metrics))
         info = json.loads((evaluated["dir"] / "eval" / experiment / "evaluation.json").read_text())
         run_id = info["mlflow_run_id"]
-        if experiment != "gbm_semantic":  # a network: into the run its training wrote
+        if not experiment.startswith("gbm_"):  # a network: into the run its training wrote
             assert run_id == (evaluated["dir"] / experiment / RUN_ID_FILE).read_text().strip()
         mlflow.set_tracking_uri(evaluated["tracking_uri"])
         logged = mlflow.get_run(run_id).data.metrics
@@ -227,7 +230,9 @@ def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated:
     )
     table = pd.read_csv(out / "results.csv")
     # conf/report.yaml's order, then the constant prediction of the training mean
-    assert list(table.Model) == ["camera", "attention", "gbm_semantic", "constant (training mean)"]
+    assert list(table.Model) == [
+        "camera", "attention", "gbm_semantic", "gbm_semantic_can", "constant (training mean)"
+    ]  # fmt: skip
     predictions = pd.read_parquet(evaluated["dir"] / "eval" / "camera" / "predictions.parquet")
     mean_kmh = json.loads((evaluated["dir"] / "clusters.json").read_text())["mean"][1]
     constant = table.set_index("Model").loc["constant (training mean)"]
@@ -292,6 +297,12 @@ def test_gradient_boosting_baseline_scores_the_test_split_like_a_model(
     run = mlflow.MlflowClient(evaluated["tracking_uri"]).get_run(run_id)
     assert run.data.tags["experiment"] == "gbm_semantic" and run.data.tags["size"] == "tiny"
     assert run.data.metrics["test/S/A_delta_deg2"] == pytest.approx(mse)
+    # the upper reference: one input more, the CAN speed at t
+    can = json.loads((out.parent / "gbm_semantic_can" / "evaluation.json").read_text())
+    can_run = mlflow.MlflowClient(evaluated["tracking_uri"]).get_run(can["mlflow_run_id"])
+    width = int(run.data.params["feature_width"])
+    assert int(can_run.data.params["feature_width"]) == width + 1
+    assert can_run.data.params["can_speed"] == "True" and run.data.params["can_speed"] == "False"
 
 
 def test_dvc_pipeline_trains_and_evaluates_every_experiment_for_every_seed() -> None:
@@ -310,4 +321,5 @@ def test_dvc_pipeline_trains_and_evaluates_every_experiment_for_every_seed() -> 
     for experiment in params["experiments"]:
         for seed in params["seeds"]:
             assert {f"train@{experiment}-{seed}", f"evaluate@{experiment}-{seed}"} <= stages
-    assert {"simulate", "clusters", "baseline", "ablation", "report"} <= stages
+    assert {"simulate", "clusters", "ablation", "report"} <= stages
+    assert {"baseline@gbm_semantic", "baseline@gbm_semantic_can"} <= stages

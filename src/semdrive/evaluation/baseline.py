@@ -1,10 +1,12 @@
-"""A non-neural reference row for Table II: gradient boosting on the semantic map vector.
+"""Non-neural reference rows for Table II: gradient boosting on the semantic map vector.
 
 Next to the constant training mean (the floor), a row a network should at least match: a
 scikit-learn ``HistGradientBoostingRegressor`` per predicted value (steering and speed at
 t+1, t+2, t+3 s) on the K steps of the semantic map vector n_t of each training sample, the
-input of the paper's semantic map branch and nothing else (no camera, no render, no CAN). It
-is fitted on the training split, scored on the test split exactly as the networks are
+input of the paper's semantic map branch and nothing else (no camera, no render, no CAN).
+With ``can_speed`` the CAN speed at t is added (``gbm_semantic_can``): an upper reference
+that sees what a camera model has to infer from its K frames of motion. Each row is fitted
+on the training split, scored on the test split exactly as the networks are
 (:func:`semdrive.evaluation.metrics.evaluation_metrics` on the same prediction table), and
 logged to MLflow as one more experiment (``tags.experiment``), so ``semdrive report`` lists
 it like any model.
@@ -35,13 +37,18 @@ MODEL_PARTS = {"SemMap": "✓"}
 
 
 def _samples(
-    batches: Any, limit: int | None = None
+    batches: Any, limit: int | None = None, can_speed: bool = False
 ) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]]]:
-    """(features (N, K*F), human drivelets (N, 3, 2) in real units, metas) of a loader."""
+    """(inputs (N, K*F [+ 1]), human drivelets (N, 3, 2) in real units, metas) of a loader;
+    with ``can_speed`` the last input column is the CAN speed (km/h) at t."""
     features, targets, metas = [], [], []
     n = 0
     for batch in batches:
-        features.append(batch["features"].reshape(len(batch["features"]), -1).numpy())
+        x = batch["features"].reshape(len(batch["features"]), -1).numpy()
+        if can_speed:  # the shards' meta carries the CAN values at t ("current")
+            speed = np.asarray([m["current"][1] for m in batch["meta"]], dtype=x.dtype)
+            x = np.column_stack([x, speed])
+        features.append(x)
         targets.append(batch["target_raw"].numpy())
         metas.extend(batch["meta"])
         n += len(batch["meta"])
@@ -81,7 +88,8 @@ def run_baseline(cfg: DictConfig) -> dict[str, dict[str, float]]:
     started = time.perf_counter()
     train = ShardDataModule(cfg.shards_dir, batch_size=256, renders=(), camera=False)
     every = int(cfg.train_every_n_frames)
-    x, y, _ = _samples(train.split_dataloader("train", every), cfg.get("max_train_samples"))
+    can = bool(cfg.can_speed)
+    x, y, _ = _samples(train.split_dataloader("train", every), cfg.get("max_train_samples"), can)
     gbm = OmegaConf.to_container(cfg.gbm, resolve=True)
     driver = GradientBoostingDriver(**gbm).fit(x, y)
     fitted = time.perf_counter()
@@ -89,7 +97,7 @@ def run_baseline(cfg: DictConfig) -> dict[str, dict[str, float]]:
         cfg.shards_dir, batch_size=256, renders=(), camera=False,
         test_every_n_frames=int(cfg.test_every_n_frames),
     )  # fmt: skip
-    x_test, human, metas = _samples(test.test_dataloader())
+    x_test, human, metas = _samples(test.test_dataloader(), can_speed=can)
     subsets = list(cfg.evaluation.subsets)
     table = sorted_table(
         [pd.DataFrame(prediction_columns(metas, human, driver.predict(x_test), subsets))]
@@ -114,7 +122,7 @@ def run_baseline(cfg: DictConfig) -> dict[str, dict[str, float]]:
     }
     with mlflow.start_run(run_name=str(cfg.name), tags=tags) as run:
         mlflow.log_params({f"gbm.{k}": v for k, v in gbm.items()})
-        mlflow.log_params({"train_samples": len(x), "feature_width": x.shape[1]})
+        mlflow.log_params({"train_samples": len(x), "feature_width": x.shape[1], "can_speed": can})
         mlflow.log_metrics(flat_metrics(metrics))
         run_id = run.info.run_id
     with atomic_dir(cfg.out_dir) as tmp:
