@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import maximum_filter1d
 
-from semdrive.world.path import RESAMPLE_STEP_M, PathSmoothing, curve_curvature
+from semdrive.world.path import RESAMPLE_STEP_M, PathSmoothing, curve_curvatures
 
 SPEED_LEVELS_MPS = np.arange(1.0, 40.5, 0.5)  # candidate speeds of the plan
 NO_SPEED_CAP_MPS = 70.0
@@ -104,20 +104,19 @@ def _internal_chain(net: Any, connection: Any) -> list[list[tuple[float, float]]
     return shapes
 
 
-def _connection(net: Any, from_edge: str, to_edge: str) -> Any | None:
+def _connection(net: Any, from_edge: str, to_edge: str) -> tuple[Any, list] | None:
     """The car connection between two route edges with the shortest internal path (on a
-    turn that is the inner lane, the tightest radius: the conservative choice)."""
+    turn that is the inner lane, the tightest radius: the conservative choice), and the
+    shapes of that path."""
     edge = net.getEdge(from_edge)
     best, best_len = None, math.inf
     for conn in edge.getOutgoing().get(net.getEdge(to_edge), []):
         if not (conn.getFromLane().allows("passenger") and conn.getToLane().allows("passenger")):
             continue
-        length = sum(
-            float(np.hypot(*np.diff(np.asarray(s, float), axis=0).T).sum())
-            for s in _internal_chain(net, conn)
-        )
+        chain = _internal_chain(net, conn)
+        length = sum(float(np.hypot(*np.diff(np.asarray(c, float), axis=0).T).sum()) for c in chain)
         if length < best_len:
-            best, best_len = conn, length
+            best, best_len = (conn, chain), length
     return best
 
 
@@ -129,14 +128,15 @@ def route_geometry(net: Any, edges: Sequence[str]) -> RouteGeometry:
     to_lane = None
     for k, eid in enumerate(edges):
         edge = net.getEdge(eid)
-        conn = _connection(net, eid, edges[k + 1]) if k + 1 < len(edges) else None
+        found = _connection(net, eid, edges[k + 1]) if k + 1 < len(edges) else None
+        conn, chain = found if found is not None else (None, [])
         lane = to_lane or (conn.getFromLane() if conn else None)
         if lane is None:
             lanes = [ln for ln in edge.getLanes() if ln.allows("passenger")] or edge.getLanes()
             lane = lanes[0]
         pieces = [lane.getShape()]
         if conn is not None:
-            pieces += _internal_chain(net, conn)
+            pieces += chain
             to_lane = conn.getToLane()
         else:
             to_lane = None
@@ -202,8 +202,10 @@ class CurveSpeedPlan:
         ok = np.ones((len(SPEED_LEVELS_MPS), n), dtype=bool)
         budget = human.lateral_budget.at(driver.lateral_accel_mps2, SPEED_LEVELS_MPS)
         margin = round(CURVE_MARGIN_M / RESAMPLE_STEP_M)
+        sigmas = [float(human.path.sigma_m(v)) for v in SPEED_LEVELS_MPS]
+        _, kappas = curve_curvatures(geometry.x, geometry.y, sigmas)  # one resampling
         for i, (v, a) in enumerate(zip(SPEED_LEVELS_MPS, budget, strict=True)):
-            _, kappa = curve_curvature(geometry.x, geometry.y, float(human.path.sigma_m(v)))
+            kappa = kappas[i]
             kappa = maximum_filter1d(np.abs(kappa[:n]), 2 * margin + 1) if len(kappa) else kappa
             row = kappa * v * v <= a
             ok[i, : len(row)] = row

@@ -13,6 +13,7 @@ function, so the lateral acceleration it plans is the one the sensors later meas
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,16 +80,27 @@ def _heading_curvature(xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.n
     return heading, curvature
 
 
-def curve_curvature(x: np.ndarray, y: np.ndarray, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """(s_grid, signed curvature) of a polyline smoothed in space with a Gaussian of
-    ``sigma_m``, on a ``RESAMPLE_STEP_M`` arc-length grid: the curvature a driver at the
-    speed of ``PathSmoothing.sigma_m`` gives the path."""
+def curve_curvatures(
+    x: np.ndarray, y: np.ndarray, sigmas_m: Sequence[float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """(s_grid, signed curvature per sigma: (len(sigmas_m), len(s_grid))) of a polyline
+    resampled once on a ``RESAMPLE_STEP_M`` arc-length grid and smoothed in space with a
+    Gaussian of each ``sigma_m``: the curvature drivers at the speeds of
+    ``PathSmoothing.sigma_m`` give the path."""
     _, s_grid, xs, ys = _resample(np.asarray(x, float), np.asarray(y, float))
     if len(s_grid) < 3:
-        return s_grid, np.zeros_like(s_grid)
-    sigma = sigma_m / RESAMPLE_STEP_M
-    _, curvature = _heading_curvature(_gaussian(xs, sigma), _gaussian(ys, sigma))
-    return s_grid, curvature
+        return s_grid, np.zeros((len(sigmas_m), len(s_grid)))
+    rows = []
+    for sigma_m in sigmas_m:
+        sigma = sigma_m / RESAMPLE_STEP_M
+        rows.append(_heading_curvature(_gaussian(xs, sigma), _gaussian(ys, sigma))[1])
+    return s_grid, np.asarray(rows)
+
+
+def curve_curvature(x: np.ndarray, y: np.ndarray, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(s_grid, signed curvature) for one ``sigma_m`` (see :func:`curve_curvatures`)."""
+    s_grid, rows = curve_curvatures(x, y, [sigma_m])
+    return s_grid, rows[0]
 
 
 def smooth_path(

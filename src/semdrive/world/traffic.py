@@ -399,29 +399,26 @@ def _cells(shape: list[tuple[float, float]], cells: set[tuple[int, int]]) -> Non
             cells.add((math.floor(x / AREA_CELL_M), math.floor(y / AREA_CELL_M)))
 
 
+def _car_connections(edge: Any) -> Iterator[tuple[str, str]]:
+    """(target edge id, SUMO direction) of each lane-level car connection out of ``edge``."""
+    for target, connections in edge.getOutgoing().items():
+        for c in connections:
+            if c.getFromLane().allows("passenger") and c.getToLane().allows("passenger"):
+                yield target.getID(), c.getDirection()
+
+
 def _car_successors(edge: Any) -> list[str]:
     """Edges a car can drive onto from ``edge`` (lane-level connections for cars)."""
-    out = []
-    for target, connections in edge.getOutgoing().items():
-        if any(
-            c.getFromLane().allows("passenger") and c.getToLane().allows("passenger")
-            for c in connections
-        ):
-            out.append(target.getID())
-    return out
+    return list(dict.fromkeys(target for target, _ in _car_connections(edge)))
 
 
 def _car_successors_by_kind(edge: Any, allowed: set[str]) -> tuple[list[str], list[str]]:
     """(follow, turn): the car successors of ``edge`` within ``allowed`` that go straight or
     bend with the road, and those that turn left or right (sorted: deterministic)."""
     follow, turn = set(), set()
-    for target, connections in edge.getOutgoing().items():
-        tid = target.getID()
-        if tid not in allowed:
-            continue
-        for c in connections:
-            if c.getFromLane().allows("passenger") and c.getToLane().allows("passenger"):
-                (turn if c.getDirection() in ("l", "r") else follow).add(tid)
+    for target, direction in _car_connections(edge):
+        if target in allowed:
+            (turn if direction in ("l", "r") else follow).add(target)
     return sorted(follow - turn), sorted(turn)
 
 
