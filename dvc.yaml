@@ -45,10 +45,21 @@ stages:
     deps:
       - conf/segmentation.yaml
       - conf/segmentation_size
-      - src/semdrive/perception
+      - src/semdrive/perception/segmentation.py
+      - src/semdrive/perception/train_segmentation.py
       - data/${world}/recordings
     outs:
       - data/${world}/segmentation
+  perception:
+    cmd: semdrive perception data_dir=data/${world}
+    deps:
+      - conf/perception.yaml
+      - src/semdrive/perception/cache.py
+      - src/semdrive/perception/segmentation.py
+      - data/${world}/recordings
+      - data/${world}/segmentation/model.pt
+    outs:
+      - data/${world}/perception
   shards:
     cmd: semdrive shards data_dir=data/${world}
     deps:
@@ -79,8 +90,10 @@ stages:
       - src/semdrive/training
       - src/semdrive/dataset/datamodule.py
       - src/semdrive/perception/segmentation.py
+      - src/semdrive/perception/cache.py
       - data/${world}/shards
       - data/${world}/segmentation
+      - data/${world}/perception
     outs:
       - checkpoints/${world}/${item.experiment}/seed${item.seed}
   clusters:

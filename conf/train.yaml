@@ -8,8 +8,14 @@ defaults:
 data_dir: data/embedded
 data:
   shards_dir: ${data_dir}/shards
+  perception_dir: ${data_dir}/perception   # the perception stage's cache (cached camera models)
   num_workers: 2              # loader workers decode single-threaded (see datamodule docs)
   shuffle_buffer: 1000
+  # Samples ending on every n-th frame (the perception cache holds every 2nd: conf/perception.yaml);
+  # the validation reads one per second, all of the split's routes, each epoch.
+  train_every_n_frames: 2
+  val_every_n_frames: 10
+  test_every_n_frames: 10     # the evaluation's (conf/evaluate.yaml)
   drop_feature_groups: []     # feature-group ablation: groups 1-6 of Table I read as zeros
 segmentation_checkpoint: ${data_dir}/segmentation/model.pt   # for segmask/attention/full
 

@@ -194,14 +194,14 @@ def test_attention_reads_the_previous_lstm_state_step_by_step() -> None:
     ).eval()
     assert camera.encoder.conv1.in_channels == 22
     batch = tiny_batch()
-    out = camera(batch["camera"], batch["features"])
+    out = camera({"camera": batch["camera"]}, batch["features"])
     assert out.attention.shape == (B, K, 19)
     # At t=0, h_(t-1) = 0: the weights depend on n_0 only; later steps on h too.
     expected_first = camera.attention(batch["features"][:, 0], torch.zeros(B, 64))
     torch.testing.assert_close(out.attention[:, 0], expected_first)
     changed = batch["camera"].clone()
     changed[:, 0] = 1 - changed[:, 0]  # a different first frame changes h_0 ...
-    out_changed = camera(changed, batch["features"])
+    out_changed = camera({"camera": changed}, batch["features"])
     torch.testing.assert_close(out_changed.attention[:, 0], out.attention[:, 0])
     assert not torch.allclose(out_changed.attention[:, 1], out.attention[:, 1])  # ... so a_1
 
@@ -221,9 +221,12 @@ def test_gan_step_updates_generator_and_discriminator() -> None:
     assert 0 <= trainer.callback_metrics["val/d_accuracy"] <= 1
 
 
+FROM_FRAMES = ("model/camera=resnet18_lstm", "model/segmentation=frozen")  # the paper's path
+
+
 @pytest.mark.parametrize("name", ["segmask", "full"])
 def test_frozen_segmentation_does_not_change_in_training(name: str) -> None:
-    module = build(name)
+    module = build(name, *FROM_FRAMES)
     segmentation = module.net.camera.masks.network
     before = snapshot(segmentation)  # parameters and batch-norm statistics
     first_conv = module.net.camera.encoder.conv1.weight.detach().clone()
@@ -287,7 +290,7 @@ def test_same_seed_same_model_and_gradients_and_attention_learns() -> None:
         loss = net.compute_loss(tiny_batch(), net(tiny_batch()))["loss"]
         loss.backward()
         assert net.camera.attention.mlp[0].weight.grad.abs().sum() > 0  # learns through PCM
-        return loss.detach(), net.camera.encoder.conv1.weight.grad
+        return loss.detach(), net.camera.encoder.spatial[0].weight.grad  # the mask CNN
 
     (loss_a, grad_a), (loss_b, grad_b) = run(), run()
     assert torch.equal(loss_a, loss_b) and torch.equal(grad_a, grad_b)
@@ -373,3 +376,38 @@ def test_the_learning_rate_sweep_gives_every_rate_its_own_run() -> None:
     assert [float(r) for r in rates] == [1e-4, 3e-4, 1e-3, 3e-3]
     assert job.checkpoint_dir == "checkpoints/lr_sweep/maps_only/lr0.0003"
     assert job.mlflow.tags.sweep == "lr" and job.model.lr == pytest.approx(3e-4)
+
+
+@pytest.mark.parametrize("name", ["camera", "segmask", "attention"])
+def test_cached_camera_models_read_the_cache_and_train_their_encoder(name: str) -> None:
+    module = build(name)
+    camera = module.net.camera
+    assert camera.source == "cache"
+    expected = {"camera_features", "flow"} | ({"masks"} if name != "camera" else set())
+    assert expected <= set(module.net.inputs) and "camera" not in module.net.inputs
+    batch = tiny_batch()
+    del batch["camera"]  # a cached model never touches the pixels
+    before = snapshot(camera.encoder)
+    fit(module, [batch], max_steps=2)
+    after = camera.encoder.state_dict()
+    assert all(not torch.equal(before[k], after[k]) for k in before if k.endswith("weight"))
+
+
+def test_cached_encoder_sees_motion_and_masks() -> None:
+    from semdrive.models.backbones import CachedFrameEncoder
+
+    encoder = CachedFrameEncoder(mask_classes=19, latent_dim=8, feature_channels=6)
+    features, flow = torch.rand(3, 6, 2, 4), torch.randn(3, 2, 18, 32)
+    masks = torch.rand(3, 19, 18, 32)
+    z = encoder(features, flow, masks)
+    assert z.shape == (3, 8)
+    assert not torch.allclose(encoder(features, flow * 3, masks), z)  # flow matters
+    assert not torch.allclose(encoder(features, flow, masks * 0), z)  # masks matter
+    with pytest.raises(ValueError, match="mask channels"):
+        encoder(features, flow)
+
+
+def test_the_paper_path_reads_the_pixels() -> None:
+    module = build("attention", *FROM_FRAMES)
+    assert module.net.camera.source == "frames"
+    assert "camera" in module.net.inputs and "masks" not in module.net.inputs

@@ -9,11 +9,14 @@ from pathlib import Path
 import mlflow
 import pandas as pd
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 
 from semdrive.config import conf_dir, load_config, to_dict
 from semdrive.dataset.shards import shards_stage
 from semdrive.maps.stages import annotate_recordings, match_recordings
+from semdrive.perception.cache import perception_stage
+from semdrive.perception.segmentation import SegmentationNet, save_checkpoint
 from semdrive.training.run import RUN_ID_FILE
 
 
@@ -37,6 +40,17 @@ def tiny_shards(tiny_world: Path) -> Path:
         ],
     )
     shards_stage(to_dict(cfg))
+    # The perception cache of the cached camera models, from a segmentation network with
+    # random weights (plumbing; tests/test_segmentation.py trains real ones).
+    torch.manual_seed(0)
+    checkpoint = save_checkpoint(SegmentationNet(), tiny_world / "segmentation" / "model.pt")
+    perception_stage(
+        to_dict(
+            load_config(
+                "perception", [f"data_dir={tiny_world}", f"segmentation_checkpoint={checkpoint}"]
+            )
+        )
+    )
     return tiny_world
 
 

@@ -3,7 +3,7 @@
 # Run: python src/train.py +experiment=camera
 defaults:
   - /model: imitation
-  - /model/camera: resnet18_lstm
+  - /model/camera: cached_lstm
   - _self_
 
 experiment:

@@ -3,8 +3,8 @@
 # Run: python src/train.py +experiment=full
 defaults:
   - /model: humanlike
-  - /model/camera: resnet18_lstm
-  - /model/segmentation: frozen
+  - /model/camera: cached_lstm
+  - /model/segmentation: cached
   - /model/attention: fc
   - /model/map_encoder: alexnet
   - /model/semantic: fc

@@ -4,7 +4,7 @@
 # Run: python src/train.py +experiment=hecker2018
 defaults:
   - /model: imitation
-  - /model/camera: resnet18_lstm
+  - /model/camera: cached_lstm
   - /model/map_encoder: alexnet
   - _self_
 

@@ -4,7 +4,7 @@
 # Run: python src/train.py +experiment=humanlike
 defaults:
   - /model: humanlike
-  - /model/camera: resnet18_lstm
+  - /model/camera: cached_lstm
   - /model/map_encoder: alexnet
   - /model/semantic: fc
   - _self_

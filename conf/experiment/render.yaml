@@ -3,7 +3,7 @@
 # Run: python src/train.py +experiment=render
 defaults:
   - /model: imitation
-  - /model/camera: resnet18_lstm
+  - /model/camera: cached_lstm
   - /model/map_encoder: alexnet
   - _self_
 

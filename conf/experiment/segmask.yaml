@@ -4,8 +4,8 @@
 # Run: python src/train.py +experiment=segmask
 defaults:
   - /model: imitation
-  - /model/camera: resnet18_lstm
-  - /model/segmentation: frozen
+  - /model/camera: cached_lstm
+  - /model/segmentation: cached
   - /model/map_encoder: alexnet
   - /model/semantic: fc
   - _self_

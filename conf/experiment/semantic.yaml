@@ -3,7 +3,7 @@
 # Run: python src/train.py +experiment=semantic
 defaults:
   - /model: imitation
-  - /model/camera: resnet18_lstm
+  - /model/camera: cached_lstm
   - /model/map_encoder: alexnet
   - /model/semantic: fc
   - _self_

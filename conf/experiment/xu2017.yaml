@@ -4,7 +4,7 @@
 # Run: python src/train.py +experiment=xu2017
 defaults:
   - /model: imitation
-  - /model/camera: resnet18_lstm
+  - /model/camera: cached_lstm
   - _self_
 
 experiment:

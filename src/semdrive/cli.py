@@ -82,6 +82,14 @@ def _segmentation(args: argparse.Namespace) -> int:
     return 0
 
 
+def _perception(args: argparse.Namespace) -> int:
+    from semdrive.perception.cache import perception_stage
+
+    info = perception_stage(to_dict(load_config("perception", args.overrides)))
+    print(json.dumps({k: info[k] for k in ("frames", "skipped", "seconds", "frames_per_s")}))
+    return 0
+
+
 def _shards(args: argparse.Namespace) -> int:
     from semdrive.dataset.shards import shards_stage
 
@@ -155,6 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("matching", _matching, "stage: map-match every recorded route (conf/matching.yaml)"),
         ("features", _features, "stage: here* features and renders (conf/features.yaml)"),
         ("segmentation", _segmentation, "stage: the segmentation network (conf/segmentation.yaml)"),
+        ("perception", _perception, "stage: frozen perception per frame (conf/perception.yaml)"),
         ("shards", _shards, "stage: WebDataset shards of sequence samples (conf/shards.yaml)"),
         ("clusters", _clusters, "stage: human drivelet clusters for H (conf/clusters.yaml)"),
         ("ablation", _ablation, "stage: feature-group ablation (conf/ablation.yaml)"),

@@ -3,6 +3,7 @@
 # states over the K frames. model/segmentation and model/attention fill `masks` and
 # `attention` for models 5, 6 and 8.
 _target_: semdrive.models.camera.FrontCamera
+source: frames              # pixels end to end (GPU); the CPU default is model/camera=cached_lstm
 lstm_hidden: 64
 latent_to_control: true     # control heads get [z_I,t, h_t]; false = h_t only (Xu et al.)
 masks: null

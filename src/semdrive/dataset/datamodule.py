@@ -20,7 +20,7 @@ from __future__ import annotations
 import io
 import json
 import logging
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,8 @@ import numpy as np
 import torch
 import webdataset as wds
 from torch.utils.data import Dataset
+
+from semdrive.perception.cache import PerceptionCache
 
 log = logging.getLogger(__name__)
 
@@ -56,11 +58,13 @@ def _image(data: bytes, size: tuple[int, int] | None) -> torch.Tensor:
     return torch.from_numpy(array).permute(2, 0, 1)  # uint8 (3, H, W)
 
 
-IMAGE_KEYS = ("camera", "here", "tomtom")
+IMAGE_KEYS = ("camera", "here", "tomtom", "masks")  # uint8 while loading
+CACHE_KEYS = {"camera_features": "features", "flow": "flow", "masks": "masks"}  # batch: cache
 
 
 def images_to_float(batch: dict[str, Any]) -> dict[str, Any]:
-    """uint8 image tensors of a batch -> float32 in [0, 1] (once per batch, on its device)."""
+    """uint8 image (and cached mask) tensors of a batch -> float32 in [0, 1] (once per
+    batch, on its device)."""
     for key in IMAGE_KEYS:
         if key in batch and batch[key].dtype == torch.uint8:
             batch[key] = batch[key].float().div_(255.0)
@@ -79,9 +83,20 @@ class SampleDecoder:
         renders: tuple[str, ...] = ("here", "tomtom"),
         camera: bool = True,
         dropped_feature_columns: tuple[int, ...] = (),
+        cache: PerceptionCache | None = None,
+        cached: tuple[str, ...] = (),
+        stride: int = 1,
     ) -> None:
         self.history = history
         self.camera = camera
+        unknown = sorted(set(cached) - set(CACHE_KEYS))
+        if unknown:
+            raise ValueError(f"no cached inputs {unknown}; the cache has {sorted(CACHE_KEYS)}")
+        if cached and cache is None:
+            raise ValueError(f"the inputs {list(cached)} need a perception cache")
+        self.cache = cache
+        self.cached = tuple(cached)
+        self.stride = stride
         self.dropped_feature_columns = list(dropped_feature_columns)
         self.camera_size = tuple(camera_size) if camera_size else None
         self.render_size = tuple(render_size) if render_size else None
@@ -102,14 +117,29 @@ class SampleDecoder:
                 out[render] = torch.stack(
                     [_image(sample[f"{render}.{k}.png"], self.render_size) for k in k_range]
                 )
+        meta = sample["meta.json"]
+        meta = json.loads(meta.decode() if isinstance(meta, bytes) else meta)
+        if self.cached:
+            out.update(self._from_cache(meta))
         out["features"] = torch.from_numpy(np.load(io.BytesIO(sample["feat.npy"])))
         if self.dropped_feature_columns:  # feature-group ablation: the group carries nothing
             out["features"][:, self.dropped_feature_columns] = 0.0
         target = torch.from_numpy(np.load(io.BytesIO(sample["target.npy"])))
         out["target_raw"] = target
         out["target"] = (target - self.mean) / self.std
-        meta = sample["meta.json"]
-        out["meta"] = json.loads(meta.decode() if isinstance(meta, bytes) else meta)
+        out["meta"] = meta
+        return out
+
+    def _from_cache(self, meta: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """The cached arrays of the sample's K history frames (frame t last)."""
+        last = int(meta["frame"])
+        frames = [last - (self.history - 1 - k) * self.stride for k in range(self.history)]
+        names = [CACHE_KEYS[key] for key in self.cached]
+        arrays = self.cache.read(str(meta["route"]), int(meta["chapter"]), frames, names)
+        out = {}
+        for key, name in zip(self.cached, names, strict=True):
+            tensor = torch.from_numpy(arrays[name])
+            out[key] = tensor if tensor.dtype == torch.uint8 else tensor.float()
         return out
 
 
@@ -161,7 +191,11 @@ class ShardDataModule(L.LightningDataModule):
         camera: bool = True,
         seed: int = 0,
         test_every_n_frames: int = 1,
+        train_every_n_frames: int = 1,
+        val_every_n_frames: int = 1,
         drop_feature_groups: tuple[int, ...] = (),
+        perception_dir: str | Path | None = None,
+        cached: tuple[str, ...] = (),
     ) -> None:
         super().__init__()
         self.shards_dir = Path(shards_dir)
@@ -170,8 +204,12 @@ class ShardDataModule(L.LightningDataModule):
         self.shuffle_buffer = shuffle_buffer
         self.train_batches_per_epoch = train_batches_per_epoch
         self.seed = seed
-        if test_every_n_frames < 1:
-            raise ValueError(f"test_every_n_frames must be >= 1, not {test_every_n_frames}")
+        steps = {"train": train_every_n_frames, "val": val_every_n_frames,
+                 "test": test_every_n_frames}  # fmt: skip
+        for split, n in steps.items():
+            if n < 1:
+                raise ValueError(f"{split}_every_n_frames must be >= 1, not {n}")
+        self.every_n_frames = steps
         self.test_every_n_frames = test_every_n_frames
         stats_path = self.shards_dir / "stats.json"
         if not stats_path.is_file():
@@ -184,12 +222,40 @@ class ShardDataModule(L.LightningDataModule):
         unknown = sorted(set(drop_feature_groups) - set(groups))
         if unknown:
             raise ValueError(f"no feature groups {unknown}; the shards have {sorted(set(groups))}")
-        dropped = tuple(i for i, g in enumerate(groups) if g in set(drop_feature_groups))
-        self.decoder = SampleDecoder(
-            self.normalisation, self.history, camera_size, render_size, tuple(renders), camera,
-            dropped,
-        )  # fmt: skip
+        self.dropped = tuple(i for i, g in enumerate(groups) if g in set(drop_feature_groups))
+        self.camera_size, self.render_size = camera_size, render_size
+        self.perception_dir = Path(perception_dir) if perception_dir is not None else None
+        self.perception: PerceptionCache | None = None
+        self._set_decoder(tuple(renders), camera, tuple(cached))
         self.skips = SkipCounter()
+
+    def _set_decoder(self, renders: tuple[str, ...], camera: bool, cached: tuple[str, ...]) -> None:
+        if cached and self.perception is None:
+            if self.perception_dir is None:
+                raise ValueError(f"the inputs {list(cached)} need a perception_dir")
+            self.perception = PerceptionCache(self.perception_dir)
+            step, stride = self.perception.frame_step, int(self.stats["spec"].get("stride", 1))
+            bad = {s: n for s, n in self.every_n_frames.items() if n % step}
+            if stride % step or bad:
+                raise ValueError(
+                    f"the perception cache holds the frames numbered a multiple of {step}: "
+                    f"the shards' history "
+                    f"stride ({stride}) and data.<split>_every_n_frames ({bad or 'ok'}) must be "
+                    "multiples of it"
+                )
+        self.decoder = SampleDecoder(
+            self.normalisation, self.history, self.camera_size, self.render_size, renders,
+            camera, self.dropped, self.perception, cached,
+            int(self.stats["spec"].get("stride", 1)),
+        )  # fmt: skip
+
+    def select_inputs(self, inputs: Sequence[str]) -> None:
+        """Decode only the batch keys a model reads (``DrivingModel.inputs``); the semantic
+        map vector and the targets always."""
+        inputs = set(inputs)
+        renders = tuple(r for r in ("here", "tomtom") if r in inputs)
+        cached = tuple(k for k in CACHE_KEYS if k in inputs)
+        self._set_decoder(renders, "camera" in inputs, cached)
 
     def _urls(self, split: str) -> list[str]:
         return [str(self.shards_dir / split / name) for name in self.stats["shards"][split]]
@@ -209,8 +275,10 @@ class ShardDataModule(L.LightningDataModule):
             stages = [
                 wds.ResampledShards(urls, seed=seed, deterministic=True),
                 wds.tarfile_to_samples(handler=self.skips),
-                wds.shuffle(self.shuffle_buffer, seed=seed),
             ]
+            if every_n_frames > 1:
+                stages.append(wds.select(FrameStep(every_n_frames)))
+            stages.append(wds.shuffle(self.shuffle_buffer, seed=seed))
         else:  # every sample exactly once: shards split across ranks, then workers
             stages = [
                 wds.SimpleShardList(urls),
@@ -229,7 +297,7 @@ class ShardDataModule(L.LightningDataModule):
         if train:
             world = self.trainer.world_size if self.trainer is not None else 1
             per_epoch = self.train_batches_per_epoch or max(
-                1, self.stats["samples"]["train"] // (self.batch_size * world)
+                1, self.stats["samples"]["train"] // (self.batch_size * world * every_n_frames)
             )
             loader = loader.with_epoch(per_epoch)
         return loader
@@ -240,10 +308,12 @@ class ShardDataModule(L.LightningDataModule):
     def train_dataloader(self) -> Iterator:
         """Built anew every epoch (``reload_dataloaders_every_n_epochs=1``) for its seed."""
         epoch = self.trainer.current_epoch if self.trainer is not None else 0
-        return self._loader("train", train=True, epoch=epoch)
+        every = self.every_n_frames["train"]
+        return self._loader("train", train=True, epoch=epoch, every_n_frames=every)
 
     def val_dataloader(self) -> Iterator:
-        return self._loader("val", train=False)
+        """Every ``val_every_n_frames``-th frame of the validation split."""
+        return self._loader("val", train=False, every_n_frames=self.every_n_frames["val"])
 
     def test_dataloader(self) -> Iterator:
         """Every ``test_every_n_frames``-th frame of the test split (1: all of them)."""

@@ -83,6 +83,79 @@ class ResNet18Encoder(ResNet):
         with torch.no_grad():
             load_backbone_weights(self, state, ignore=("fc.",), may_miss=("project.",))
 
-    def forward(self, images: Tensor) -> Tensor:
-        """(N, in_channels, H, W) -> (N, out_dim) latent ``z_I``."""
+    def forward(self, images: Tensor, masks: Tensor | None = None) -> Tensor:
+        """(N, 3, H, W) RGB and optional (N, in_channels - 3, H, W) masks -> (N, out_dim)
+        latent ``z_I``."""
+        if masks is not None:
+            images = torch.cat([images, masks], dim=1)
         return self.project(super().forward(self.normalise(images)))
+
+
+class CachedFrameEncoder(nn.Module):
+    """Per-frame latent ``z_I`` from the perception cache instead of pixels.
+
+    Reads what the ``perception`` stage wrote once per frame (:mod:`semdrive.perception.cache`):
+    the pooled backbone features of the segmentation network (frozen; trained on the world's
+    label images of the training routes, the project's offline stand-in for the paper's
+    pretrained ResNet), the optical flow from the previous frame and, in the mask models,
+    the (promoted) confidence masks. What trains: a 1x1 projection of the features and a
+    small CNN over flow + masks, fused by one linear layer. A CPU step then costs a few
+    small layers instead of a ResNet18 per frame.
+
+    Args:
+        mask_classes: confidence-mask channels the CNN reads besides the flow (0 or 19).
+        latent_dim: width of ``z_I``.
+        feature_channels: channels of the cached backbone features.
+        feature_grid: (width, height) cells of the cached features.
+        mask_size: (width, height) of the cached masks and flow.
+        projection_channels: channels the features are projected to, per cell.
+        cnn_channels: channels of the two stride-2 convolutions over flow + masks.
+        flow: read the optical flow (motion, hence speed); ``False`` = masks only.
+    """
+
+    def __init__(
+        self,
+        mask_classes: int = 0,
+        latent_dim: int = 256,
+        feature_channels: int = 960,
+        feature_grid: tuple[int, int] = (4, 2),
+        mask_size: tuple[int, int] = (32, 18),
+        projection_channels: int = 32,
+        cnn_channels: tuple[int, int] = (32, 64),
+        flow: bool = True,
+    ) -> None:
+        super().__init__()
+        self.mask_classes = mask_classes
+        self.flow = flow
+        grid_w, grid_h = feature_grid
+        self.project_features = nn.Sequential(
+            nn.Conv2d(feature_channels, projection_channels, 1), nn.ReLU(inplace=True), nn.Flatten()
+        )
+        width = projection_channels * grid_w * grid_h
+        spatial = mask_classes + (2 if flow else 0)
+        self.spatial: nn.Module | None = None
+        if spatial:
+            first, second = cnn_channels
+            self.spatial = nn.Sequential(
+                nn.Conv2d(spatial, first, 3, stride=2, padding=1), nn.ReLU(inplace=True),
+                nn.Conv2d(first, second, 3, stride=2, padding=1), nn.ReLU(inplace=True),
+                nn.Flatten(),
+            )  # fmt: skip
+            mask_w, mask_h = mask_size
+            with torch.no_grad():
+                width += self.spatial(torch.zeros(1, spatial, mask_h, mask_w)).shape[1]
+        self.fuse = nn.Sequential(nn.Linear(width, latent_dim), nn.ReLU(inplace=True))
+        self.out_dim = latent_dim
+
+    def forward(self, features: Tensor, flow: Tensor, masks: Tensor | None = None) -> Tensor:
+        """(N, C, gh, gw) features, (N, 2, mh, mw) flow, (N, mask_classes, mh, mw) masks ->
+        (N, latent_dim)."""
+        parts = [self.project_features(features)]
+        if self.spatial is not None:
+            spatial = [flow] if self.flow else []
+            if self.mask_classes:
+                if masks is None:
+                    raise ValueError(f"this encoder reads {self.mask_classes} mask channels")
+                spatial.append(masks)
+            parts.append(self.spatial(torch.cat(spatial, dim=1)))
+        return self.fuse(torch.cat(parts, dim=1))

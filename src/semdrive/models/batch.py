@@ -11,6 +11,10 @@ key         dtype, shape                        meaning
 camera      float32 (B, K, 3, H, W)             front-camera RGB in [0, 1], oldest frame first
 here        float32 (B, K, 3, h, w)             HERE-style visual map render, RGB in [0, 1]
 tomtom      float32 (B, K, 3, h, w)             TomTom-like render (``hecker2018`` baseline)
+camera_     float32 (B, K, C, gh, gw)           cached frozen backbone features per frame
+features                                        (``perception`` stage; cached camera models)
+flow        float32 (B, K, 2, mh, mw)           cached optical flow from the previous frame
+masks       float32 (B, K, 19, mh, mw)          cached confidence masks in [0, 1]
 features    float32 (B, K, F)                   encoded semantic map vector n_t per step
 target      float32 (B, 3, 2)                   human (steering, speed) at t+1, t+2, t+3 s,
                                                 normalised with the training split's stats
@@ -45,6 +49,9 @@ class DrivingBatch(TypedDict, total=False):
     camera: Tensor
     here: Tensor
     tomtom: Tensor
+    camera_features: Tensor
+    flow: Tensor
+    masks: Tensor
     features: Tensor
     target: Tensor
 
@@ -95,17 +102,25 @@ def random_batch(
     feature_dim: int = 37,
     generator: torch.Generator | None = None,
     device: torch.device | str = "cpu",
+    cache_feature_shape: tuple[int, int, int] = (960, 2, 4),
+    cache_mask_hw: tuple[int, int] = (18, 32),
+    num_classes: int = 19,
 ) -> DrivingBatch:
-    """A batch that follows the contract, filled with random values (tests and benchmarks)."""
+    """A batch that follows the contract, filled with random values (tests and benchmarks);
+    the cached inputs at the perception stage's default shapes unless given."""
 
     def uniform(*shape: int) -> Tensor:
         return torch.rand(*shape, generator=generator).to(device)
 
     b, k = batch_size, history
-    return DrivingBatch(
+    batch = DrivingBatch(
         camera=uniform(b, k, 3, *image_hw),
         here=uniform(b, k, 3, *map_hw),
         tomtom=uniform(b, k, 3, *map_hw),
         features=torch.randn(b, k, feature_dim, generator=generator).to(device),
         target=torch.randn(b, HORIZON, len(SIGNALS), generator=generator).to(device),
     )
+    batch["camera_features"] = uniform(b, k, *cache_feature_shape)
+    batch["flow"] = torch.randn(b, k, 2, *cache_mask_hw, generator=generator).to(device)
+    batch["masks"] = uniform(b, k, num_classes, *cache_mask_hw).softmax(dim=2)
+    return batch

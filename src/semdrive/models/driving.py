@@ -110,6 +110,18 @@ class DrivingModel(nn.Module):
         attends = self.camera is not None and self.camera.attention is not None
         return self.semantic_map is not None or attends
 
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        """The batch keys this model reads (the DataModule decodes only these)."""
+        keys: list[str] = []
+        if self.camera is not None:
+            keys += self.camera.inputs
+        if self.visual_map is not None:
+            keys.append(self.render_key)
+        if self.uses_features:
+            keys.append("features")
+        return tuple(keys)
+
     def forward(self, batch: DrivingBatch) -> DrivingPrediction:
         features = batch["features"] if self.uses_features else None
         if features is not None and features.shape[-1] != self.feature_dim:
@@ -120,7 +132,7 @@ class DrivingModel(nn.Module):
         latents: list[Tensor] = []
         attention = None
         if self.camera is not None:
-            camera = self.camera(batch["camera"], features)
+            camera = self.camera(batch, features)
             latents.append(camera.features)
             attention = camera.attention
         if self.visual_map is not None:
@@ -161,6 +173,7 @@ class DrivingModel(nn.Module):
             "semantic_map": self.semantic_map is not None,
             "segmentation_masks": camera is not None and camera.masks is not None,
             "attention": camera is not None and camera.attention is not None,
+            "camera_source": camera.source if camera is not None else None,
         }
 
     @property

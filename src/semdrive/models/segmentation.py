@@ -59,3 +59,21 @@ class SegmentationMasks(nn.Module):
                 logits, size=images.shape[-2:], mode="bilinear", align_corners=False
             )
         return logits.softmax(dim=1)
+
+
+class CachedMasks(nn.Module):
+    """Confidence masks that the ``perception`` stage computed once per frame (the batch's
+    ``masks``, float in [0, 1] on the training device): the same frozen network as
+    :class:`SegmentationMasks`, run ahead of training instead of at every step."""
+
+    def __init__(self, num_classes: int = NUM_CLASSES) -> None:
+        super().__init__()
+        self.num_classes = num_classes
+
+    def forward(self, masks: Tensor) -> Tensor:
+        """(..., num_classes, h, w) cached masks, checked and passed on."""
+        if masks.shape[-3] != self.num_classes:
+            raise ValueError(
+                f"the cache holds {masks.shape[-3]} mask classes, not {self.num_classes}"
+            )
+        return masks

@@ -21,6 +21,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from semdrive.dataset.datamodule import ShardDataModule
 from semdrive.io import write_json
 from semdrive.models.batch import NormalisationStats
+from semdrive.perception.cache import CACHE_FILE
 from semdrive.training.experiments import available_experiments, build_lightning_module
 from semdrive.training.reproducibility import make_deterministic
 
@@ -44,9 +45,9 @@ def _flat_params(cfg: DictConfig) -> dict[str, Any]:
 
 
 def datamodule_for(cfg: DictConfig) -> ShardDataModule:
-    """The shards' DataModule, decoding only the inputs the experiment's model reads."""
-    size, net = cfg.size, cfg.model.net
-    renders = (str(net.render_key),) if net.get("visual_map") is not None else ()
+    """The shards' DataModule (and the perception cache beside them); which inputs it
+    decodes is the model's choice (:meth:`ShardDataModule.select_inputs`)."""
+    size = cfg.size
     return ShardDataModule(
         cfg.data.shards_dir,
         batch_size=int(size.batch_size),
@@ -55,12 +56,27 @@ def datamodule_for(cfg: DictConfig) -> ShardDataModule:
         train_batches_per_epoch=int(size.train_batches_per_epoch),
         camera_size=(int(size.image_width), int(size.image_height)),
         render_size=(int(size.map_size), int(size.map_size)),
-        renders=renders,
-        camera=net.get("camera") is not None,
+        renders=(),
+        camera=False,
         seed=int(cfg.seed),
         test_every_n_frames=int(cfg.data.get("test_every_n_frames", 1)),
+        train_every_n_frames=int(cfg.data.get("train_every_n_frames", 1)),
+        val_every_n_frames=int(cfg.data.get("val_every_n_frames", 1)),
         drop_feature_groups=tuple(int(g) for g in cfg.data.get("drop_feature_groups", ())),
+        perception_dir=cfg.data.get("perception_dir"),
     )
+
+
+def _cache_shapes(perception_dir: str | None) -> dict[str, Any] | None:
+    """The perception cache's array shapes, for the cached encoder's config."""
+    if not perception_dir or not (Path(perception_dir) / CACHE_FILE).is_file():
+        return None
+    info = json.loads((Path(perception_dir) / CACHE_FILE).read_text())
+    return {
+        "feature_channels": int(info["feature_channels"]),
+        "feature_grid": list(info["spec"]["feature_grid"]),
+        "mask_size": list(info["spec"]["mask_size"]),
+    }
 
 
 def prepare(cfg: DictConfig) -> tuple[DictConfig, ShardDataModule, L.LightningModule]:
@@ -79,17 +95,22 @@ def prepare(cfg: DictConfig) -> tuple[DictConfig, ShardDataModule, L.LightningMo
         )
     with open_dict(cfg):
         cfg.data.feature_dim = datamodule.feature_dim
+        shapes = _cache_shapes(cfg.data.get("perception_dir"))
+        if shapes is not None:
+            cfg.data.perception = shapes
         by_experiment = cfg.size.get("epochs_by_experiment") or {}
         if cfg.experiment.name in by_experiment:  # cheap models train for more epochs
             cfg.trainer.max_epochs = int(by_experiment[cfg.experiment.name])
         masks = OmegaConf.select(cfg, "model.net.camera.masks")
-        if masks is not None:
+        if masks is not None and "network" in masks:  # computed from the frames
             checkpoint = Path(cfg.segmentation_checkpoint)
             masks.network.checkpoint = str(checkpoint) if checkpoint.is_file() else None
             if not checkpoint.is_file():
                 log.warning("no segmentation checkpoint at %s: random segmentation", checkpoint)
     stats = NormalisationStats.from_normalisation(datamodule.normalisation)
-    return cfg, datamodule, build_lightning_module(cfg, stats)
+    module = build_lightning_module(cfg, stats)
+    datamodule.select_inputs(module.net.inputs)
+    return cfg, datamodule, module
 
 
 def training_callbacks(cfg: DictConfig, checkpoint_dir: Path) -> list[L.Callback]:

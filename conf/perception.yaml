@@ -1,0 +1,18 @@
+# `semdrive perception [overrides]`: the frozen perception over every recorded frame, once
+# (semdrive.perception.cache): the segmentation network's pooled backbone features, its 19
+# confidence masks and the optical flow from the previous frame, per route. The cached
+# camera models (conf/model/camera/cached_lstm.yaml) read these instead of the JPEGs.
+data_dir: data/embedded
+recordings: ${data_dir}/recordings
+segmentation_checkpoint: ${data_dir}/segmentation/model.pt
+out_dir: ${data_dir}/perception
+routes: null                # null = every route under recordings
+image_size: [160, 90]       # (width, height) the network reads: its training size
+feature_grid: [4, 2]        # (width, height) cells the backbone's last stage is pooled to
+mask_size: [32, 18]         # (width, height) of the cached masks and flow
+# Frames cached: those whose number is a multiple of frame_step. 2 halves the stage's cost;
+# with the shards' history stride 2 every sample ending on an even frame has all K frames,
+# and the training and evaluation read only those (data.train_every_n_frames: 2).
+frame_step: 2
+batch_size: 32
+num_threads: null           # torch threads; null = torch's default
