@@ -73,6 +73,21 @@ stages:
       - data/${world}/annotated
     outs:
       - data/${world}/shards
+  samples:
+    cmd: semdrive samples data_dir=data/${world}
+    deps:
+      - conf/samples.yaml
+      - conf/shards.yaml
+      - conf/subsets
+      - src/semdrive/dataset/encoding.py
+      - src/semdrive/dataset/samples.py
+      - src/semdrive/dataset/shards.py
+      - src/semdrive/dataset/index.py
+      - src/semdrive/recording/reader.py
+      - data/${world}/recordings
+      - data/${world}/annotated
+    outs:
+      - data/${world}/samples
   train:
     matrix:
       experiment: ${experiments}
@@ -89,9 +104,11 @@ stages:
       - src/semdrive/models
       - src/semdrive/training
       - src/semdrive/dataset/datamodule.py
+      - src/semdrive/dataset/index.py
       - src/semdrive/perception/segmentation.py
       - src/semdrive/perception/cache.py
       - data/${world}/shards
+      - data/${world}/samples
       - data/${world}/segmentation
       - data/${world}/perception
     outs:
@@ -103,6 +120,7 @@ stages:
       - src/semdrive/evaluation/drivelets.py
       - src/semdrive/evaluation/run.py
       - data/${world}/shards
+      - data/${world}/samples
     outs:
       - data/${world}/evaluation/drivelet_clusters.json
   evaluate:
@@ -121,6 +139,7 @@ stages:
       - src/semdrive/evaluation/drivelets.py
       - src/semdrive/evaluation/run.py
       - data/${world}/shards
+      - data/${world}/samples
       - data/${world}/evaluation/drivelet_clusters.json
       - checkpoints/${world}/${item.experiment}/seed${item.seed}
     outs:
@@ -145,7 +164,9 @@ stages:
         - src/semdrive/evaluation/metrics.py
         - src/semdrive/evaluation/drivelets.py
         - src/semdrive/dataset/datamodule.py
+      - src/semdrive/dataset/index.py
         - data/${world}/shards
+      - data/${world}/samples
         - data/${world}/evaluation/drivelet_clusters.json
       outs:
         - data/${world}/evaluation/${key}/predictions.parquet
@@ -169,7 +190,9 @@ stages:
       - src/semdrive/models
       - src/semdrive/training
       - src/semdrive/dataset/datamodule.py
+      - src/semdrive/dataset/index.py
       - data/${world}/shards
+      - data/${world}/samples
       - data/${world}/evaluation/drivelet_clusters.json
     outs:
       - data/${world}/ablation

@@ -8,9 +8,9 @@ world_input: conf/world
 size: embedded
 experiments: [camera, render, maps_only, semantic, segmask, attention, humanlike, full,
   xu2017, hecker2018]
-# Seeds every experiment trains (and is evaluated) with; Table II reports the mean and, with
-# several, the std across them, and the claims' verdicts weigh differences against it.
-# `dvc exp run -S 'seeds=[0,1,2]'` for the spread (three times the training time).
-seeds: [0]
+# Seeds every experiment trains (and is evaluated) with; Table II reports the mean and the std
+# across them, and the claims' verdicts weigh differences against it. `dvc exp run -S
+# 'seeds=[0]'` for one seed (a third of the training time, no spread).
+seeds: [0, 1, 2]
 # The report's chapter plot: "route:chapter" of the test split, or "longest".
 report_chapter: longest

@@ -6,5 +6,5 @@ experiment: semantic_only    # the semantic map vector alone: no camera or rende
 training_size: embedded
 out_dir: ${data_dir}/ablation
 overrides:                   # training (and evaluation) of every run; the small model
-  - size.train_batches_per_epoch=1000   # affords more batches
+  - size.train_batches_per_epoch=300    # affords longer epochs (9,600 sequences)
 evaluate_overrides: []       # evaluation only (conf/evaluate.yaml keys)

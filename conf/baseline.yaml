@@ -3,6 +3,7 @@
 # split, scored on the test split like the networks (semdrive.evaluation.baseline).
 data_dir: data/embedded
 shards_dir: ${data_dir}/shards
+samples_dir: ${data_dir}/samples   # the same samples as arrays, where they serve the frame step
 name: gbm_semantic                 # the experiment name of its MLflow run and report row
 can_speed: false                   # true (gbm_semantic_can): + the CAN speed at t, an upper
                                    # reference that sees what a camera infers from motion

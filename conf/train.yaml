@@ -8,6 +8,7 @@ defaults:
 data_dir: data/embedded
 data:
   shards_dir: ${data_dir}/shards
+  samples_dir: ${data_dir}/samples         # `semdrive samples`: the same samples as arrays (fast)
   perception_dir: ${data_dir}/perception   # the perception stage's cache (cached camera models)
   num_workers: 2              # loader workers decode single-threaded (see datamodule docs)
   shuffle_buffer: 1000

@@ -13,6 +13,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from semdrive.config import conf_dir, load_config, to_dict
+from semdrive.dataset.index import samples_stage
 from semdrive.dataset.shards import shards_stage
 from semdrive.maps.stages import annotate_recordings, match_recordings
 from semdrive.perception.cache import perception_stage
@@ -40,6 +41,12 @@ def tiny_shards(tiny_world: Path) -> Path:
         ],
     )
     shards_stage(to_dict(cfg))
+    overrides = [
+        f"data_dir={tiny_world}", "history=2", "splits.val=[helsinki_00:1]",
+        "splits.test=[countryside_00:1]", "index.every_n_frames={train: 2, val: 2, test: 2}",
+        "index.render_size=48",  # conf/size/tiny.yaml's map_size
+    ]  # fmt: skip
+    samples_stage(to_dict(load_config("samples", overrides)))
     # The perception cache of the cached camera models, from a segmentation network with
     # random weights (plumbing; tests/test_segmentation.py trains real ones).
     torch.manual_seed(0)

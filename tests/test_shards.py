@@ -190,3 +190,51 @@ def test_datamodule_batches_and_skips_a_truncated_shard(tmp_path: Path, caplog) 
     meta = test[0]["meta"][0]
     assert meta["route"] == "r3" and "S" in meta["subsets"]
     json.dumps(meta)
+
+
+def test_the_sample_index_holds_the_shards_samples(tmp_path: Path) -> None:
+    from semdrive.dataset.index import write_index
+    from semdrive.dataset.shards import plan_samples
+
+    tables = [_route(tmp_path, "city_00"), _route(tmp_path, "city_01")]
+    arguments = dict(
+        recordings_root=tmp_path, renders_root=tmp_path, spec=SPEC,
+        splits=SplitSpec(val=("city_01:0",), test=("city_01:1",)), subsets=SUBSETS,
+        training_selection={"other": 0.5}, seed=3,
+    )  # fmt: skip
+    write_shards(tables, tmp_path / "shards", samples_per_shard=7, **arguments)
+    info = write_index(
+        plan_samples(tables, **arguments), tmp_path / "samples", spec=SPEC,
+        every_n_frames={"train": 2, "val": 2, "test": 4}, render_size=16,
+    )  # fmt: skip
+    assert info["samples"]["test"] > 0
+    kwargs = dict(batch_size=4, camera=False, render_size=(16, 16), renders=("here",))
+    steps = dict(train_every_n_frames=2, val_every_n_frames=2, test_every_n_frames=4)
+    fast = ShardDataModule(tmp_path / "shards", samples_dir=tmp_path / "samples", **kwargs, **steps)
+    slow = ShardDataModule(tmp_path / "shards", **kwargs, **steps)
+    assert (
+        fast.uses_index("test", 4) and fast.uses_index("val", 4) and not slow.uses_index("test", 4)
+    )
+    assert not fast.uses_index("test", 2)  # a finer step than the index holds: the shards
+    for split in ("train", "val", "test"):
+        every = steps[f"{split}_every_n_frames"]
+
+        def by_key(dm: ShardDataModule, split: str = split, every: int = every) -> dict:
+            out = {}
+            for batch in dm.split_dataloader(split, every):
+                for i, meta in enumerate(batch["meta"]):
+                    key = (meta["route"], meta["chapter"], meta["frame"])
+                    out[key] = {k: batch[k][i] for k in ("features", "target", "here")} | {
+                        "meta": meta
+                    }
+            return out
+
+        indexed, sharded = by_key(fast), by_key(slow)
+        assert indexed.keys() == sharded.keys() and indexed
+        for key, sample in indexed.items():
+            reference = sharded[key]
+            assert sample["meta"] == reference["meta"]
+            torch.testing.assert_close(sample["features"], reference["features"])
+            torch.testing.assert_close(sample["target"], reference["target"])
+            # the index holds the render of step t, the shards all K
+            assert torch.equal(sample["here"][-1], reference["here"][-1])

@@ -1,5 +1,6 @@
 # @package _global_
-# Paper Table II, model 1: front camera only (ResNet18 + LSTM).
+# Paper Table II, model 1: front camera only (per-frame encoder + LSTM; the cached perception
+# by default, the paper's ResNet18 on the pixels with model/camera=resnet18_lstm).
 # Run: python src/train.py +experiment=camera
 defaults:
   - /model: imitation

@@ -1,23 +1,31 @@
-# Embedded sizes: train on a 2-core CPU. bench/train_speed.py, 2 threads, batch 8: about
-# 14 sequences/s for the camera models, 9 with masks, 7 with attention, 230 for maps_only.
+# Embedded sizes: train on a 2-core CPU. The camera models read the perception cache
+# (conf/perception.yaml), so a step costs small layers, not a ResNet18 per frame:
+# bench/train_speed.py, 1 thread, batch 32 (sequences/s on this CPU, loaded): camera 435,
+# maps_only 183 (64 px renders; 72 at 96 px), attention 86.
 # The data side reads the image sizes, the history (must equal the shards' K) and the
 # batches per epoch; the models read the widths.
 name: embedded
 image_height: 90       # front camera, pixels
 image_width: 160
-map_size: 96           # HERE / TomTom renders, downscaled to map_size x map_size pixels
+map_size: 64           # HERE / TomTom renders, downscaled to map_size x map_size pixels
 history: 4             # K, frames of history per sample (10 Hz)
-camera_latent: 256     # width of z_I (ResNet18's 512 pooled features, projected)
+camera_latent: 256     # width of z_I (the cached encoder's output)
 map_latent: 128        # width of z_M
 map_pool: 2            # AlexNet feature cells kept per side
-batch_size: 8
-epochs: 3
-# 3 x 1200 sequences: ~5 min (camera) to ~10 min (attention) per model, so that `dvc repro`
-# of all ten models fits in about two hours on 2 cores. Results at this budget are those of
-# briefly trained models: see the README's results section.
-train_batches_per_epoch: 150
-val_batches_per_epoch: 25    # validation batches per epoch
-# Training stops when val/loss has not improved for this many validations (epochs); null =
-# never early. Cheap models may train longer: experiment name -> epochs (else `epochs`).
-early_stopping_patience: 2
-epochs_by_experiment: {}
+batch_size: 32
+# An epoch is 100 batches (3,200 sequences), each followed by a validation pass over one
+# sample per second of the validation routes; training stops when val/loss has not improved
+# for `early_stopping_patience` epochs, or at the cap: `epochs`, or the experiment's entry
+# in `epochs_by_experiment`. The caps give each model about 4-6 minutes on one core, so
+# cheap models see more sequences than costly ones (camera 96k, maps 48k, masks 25.6k).
+epochs: 8
+train_batches_per_epoch: 100
+val_batches_per_epoch: null  # all of data.val_every_n_frames' samples
+early_stopping_patience: 3
+epochs_by_experiment:
+  camera: 30
+  semantic: 30
+  xu2017: 30
+  maps_only: 15
+  render: 12
+  hecker2018: 12

@@ -98,6 +98,14 @@ def _shards(args: argparse.Namespace) -> int:
     return 0
 
 
+def _samples(args: argparse.Namespace) -> int:
+    from semdrive.dataset.index import samples_stage
+
+    info = samples_stage(to_dict(load_config("samples", args.overrides)))
+    print(json.dumps({"samples": info["samples"], "write_s": info["write_s"]}))
+    return 0
+
+
 def _clusters(args: argparse.Namespace) -> int:
     from semdrive.evaluation.run import fit_clusters
 
@@ -165,6 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("segmentation", _segmentation, "stage: the segmentation network (conf/segmentation.yaml)"),
         ("perception", _perception, "stage: frozen perception per frame (conf/perception.yaml)"),
         ("shards", _shards, "stage: WebDataset shards of sequence samples (conf/shards.yaml)"),
+        ("samples", _samples, "stage: the shards' samples as arrays (conf/samples.yaml)"),
         ("clusters", _clusters, "stage: human drivelet clusters for H (conf/clusters.yaml)"),
         ("ablation", _ablation, "stage: feature-group ablation (conf/ablation.yaml)"),
         ("baseline", _baseline, "stage: the non-neural gradient-boosting row (conf/baseline.yaml)"),

@@ -24,13 +24,13 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import cv2
 import lightning as L
 import numpy as np
 import torch
 import webdataset as wds
 from torch.utils.data import Dataset
 
+from semdrive.dataset.index import SampleIndex, decode_image
 from semdrive.perception.cache import PerceptionCache
 
 log = logging.getLogger(__name__)
@@ -49,13 +49,7 @@ class SkipCounter:
 
 
 def _image(data: bytes, size: tuple[int, int] | None) -> torch.Tensor:
-    array = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if array is None:
-        raise ValueError("undecodable image in sample")
-    array = cv2.cvtColor(array, cv2.COLOR_BGR2RGB)
-    if size is not None and (array.shape[1], array.shape[0]) != tuple(size):
-        array = cv2.resize(array, tuple(size), interpolation=cv2.INTER_AREA)
-    return torch.from_numpy(array).permute(2, 0, 1)  # uint8 (3, H, W)
+    return torch.from_numpy(decode_image(data, size)).permute(2, 0, 1)  # uint8 (3, H, W)
 
 
 IMAGE_KEYS = ("camera", "here", "tomtom", "masks")  # uint8 while loading
@@ -175,6 +169,39 @@ class RawSamples(Dataset):
         return self.decoder(self.assembler.assemble(int(self.positions[i])))
 
 
+class IndexedSamples(Dataset):
+    """The samples of one split of the sample index (``semdrive samples``), decoded like a
+    shard's: the same keys, except that a render holds step t only (K axis of length 1,
+    the step the visual map reads)."""
+
+    def __init__(self, index: SampleIndex, decoder: SampleDecoder, every_n_frames: int) -> None:
+        self.index = index
+        self.decoder = decoder
+        frames = np.array([m["frame"] for m in index.meta], dtype=np.int64)
+        self.rows = np.flatnonzero(frames % every_n_frames == 0)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        row = int(self.rows[i])
+        decoder, meta = self.decoder, self.index.meta[row]
+        out: dict[str, Any] = {}
+        for render in decoder.renders:
+            out[render] = torch.from_numpy(np.array(self.index.render(render)[row : row + 1]))
+        if decoder.cached:
+            out.update(decoder._from_cache(meta))
+        features = torch.from_numpy(np.array(self.index.features[row]))
+        if decoder.dropped_feature_columns:
+            features[:, decoder.dropped_feature_columns] = 0.0
+        out["features"] = features
+        target = torch.from_numpy(np.array(self.index.target[row]))
+        out["target_raw"] = target
+        out["target"] = (target - decoder.mean) / decoder.std
+        out["meta"] = meta
+        return out
+
+
 class ShardDataModule(L.LightningDataModule):
     """Train/val/test loaders over a ``shards`` stage output folder."""
 
@@ -196,8 +223,10 @@ class ShardDataModule(L.LightningDataModule):
         drop_feature_groups: tuple[int, ...] = (),
         perception_dir: str | Path | None = None,
         cached: tuple[str, ...] = (),
+        samples_dir: str | Path | None = None,
     ) -> None:
         super().__init__()
+        self.samples_dir = Path(samples_dir) if samples_dir is not None else None
         self.shards_dir = Path(shards_dir)
         self.batch_size = batch_size
         self.num_workers = num_workers
@@ -260,9 +289,17 @@ class ShardDataModule(L.LightningDataModule):
     def _urls(self, split: str) -> list[str]:
         return [str(self.shards_dir / split / name) for name in self.stats["shards"][split]]
 
-    def _loader(
-        self, split: str, train: bool, epoch: int = 0, every_n_frames: int = 1
-    ) -> wds.WebLoader:
+    def uses_index(self, split: str, every_n_frames: int) -> bool:
+        """Whether ``split`` is read from the sample index (fast) rather than the shards: the
+        index exists, has the frame step and render size, and the model reads no pixels."""
+        size = self.render_size[0] if self.render_size and self.decoder.renders else None
+        return not self.decoder.camera and SampleIndex.usable(
+            self.samples_dir, split, every_n_frames, size
+        )
+
+    def _loader(self, split: str, train: bool, epoch: int = 0, every_n_frames: int = 1) -> Iterator:
+        if self.uses_index(split, every_n_frames):
+            return self._index_loader(split, train, epoch, every_n_frames)
         urls = self._urls(split)
         if not urls:
             raise ValueError(f"no {split} shards in {self.shards_dir}")
@@ -301,6 +338,29 @@ class ShardDataModule(L.LightningDataModule):
             )
             loader = loader.with_epoch(per_epoch)
         return loader
+
+    def _index_loader(
+        self, split: str, train: bool, epoch: int, every_n_frames: int
+    ) -> torch.utils.data.DataLoader:
+        dataset = IndexedSamples(SampleIndex(self.samples_dir, split), self.decoder, every_n_frames)
+        if not len(dataset):
+            raise ValueError(f"no {split} samples in the sample index {self.samples_dir}")
+        sampler = None
+        if train:  # drawn with replacement, seeded per epoch like the shard stream
+            world = self.trainer.world_size if self.trainer is not None else 1
+            per_epoch = self.train_batches_per_epoch or max(
+                1, len(dataset) // (self.batch_size * world)
+            )
+            generator = torch.Generator().manual_seed(self.seed * 1_000_003 + epoch)
+            sampler = torch.utils.data.RandomSampler(
+                dataset, replacement=True, num_samples=per_epoch * self.batch_size,
+                generator=generator,
+            )  # fmt: skip
+        return torch.utils.data.DataLoader(
+            dataset, batch_size=self.batch_size, sampler=sampler, collate_fn=collate,
+            num_workers=self.num_workers, drop_last=train,
+            persistent_workers=False,
+        )  # fmt: skip
 
     def on_after_batch_transfer(self, batch: dict[str, Any], dataloader_idx: int) -> dict:
         return images_to_float(batch)

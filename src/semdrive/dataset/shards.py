@@ -97,9 +97,20 @@ def _write_split(
     return names
 
 
-def write_shards(
+@dataclass
+class SamplePlan:
+    """Which samples each split holds (assembler + row), before anything is written: the
+    one place the split, the sample rules and the training selection are applied, for the
+    shards and for the sample index alike."""
+
+    per_split: dict[str, list[tuple[SampleAssembler, int]]]
+    routes_of: dict[str, list[str]]
+    counts: dict[str, dict[str, int]]
+    report: IndexReport
+
+
+def plan_samples(
     tables: Sequence[pd.DataFrame],
-    out_dir: Path | str,
     *,
     recordings_root: Path | str,
     renders_root: Path | str | None,
@@ -107,11 +118,9 @@ def write_shards(
     splits: SplitSpec,
     subsets: Mapping[str, str],
     training_selection: Mapping[str, float] | None = None,
-    samples_per_shard: int = 1000,
     seed: int = 0,
-) -> dict[str, Any]:
-    """Write shards for annotated route tables (one table per route); return the stats."""
-    started = time.perf_counter()
+) -> SamplePlan:
+    """Assign every valid sample of the annotated route tables to its split."""
     per_split: dict[str, list[tuple[SampleAssembler, int]]] = {s: [] for s in SPLITS}
     routes_of: dict[str, list[str]] = {s: [] for s in SPLITS}
     counts: dict[str, dict[str, int]] = {s: {} for s in SPLITS}
@@ -137,7 +146,29 @@ def write_shards(
         for name in assembler.membership:
             member = int(assembler.membership[name].to_numpy()[positions].sum())
             counts[split][name] = counts[split].get(name, 0) + member
+    return SamplePlan(per_split, routes_of, counts, report)
 
+
+def write_shards(
+    tables: Sequence[pd.DataFrame],
+    out_dir: Path | str,
+    *,
+    recordings_root: Path | str,
+    renders_root: Path | str | None,
+    spec: SampleSpec,
+    splits: SplitSpec,
+    subsets: Mapping[str, str],
+    training_selection: Mapping[str, float] | None = None,
+    samples_per_shard: int = 1000,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Write shards for annotated route tables (one table per route); return the stats."""
+    started = time.perf_counter()
+    plan = plan_samples(
+        tables, recordings_root=recordings_root, renders_root=renders_root, spec=spec,
+        splits=splits, subsets=subsets, training_selection=training_selection, seed=seed,
+    )  # fmt: skip
+    per_split, routes_of, counts, report = plan.per_split, plan.routes_of, plan.counts, plan.report
     if not per_split["train"]:
         raise ValueError("the training split has no samples: check the split and the data")
     train_targets = np.stack([a.target(t) for a, t in per_split["train"]])
@@ -177,8 +208,8 @@ def write_shards(
     return stats
 
 
-def shards_stage(cfg: Mapping[str, Any]) -> dict[str, Any]:
-    """The DVC stage: read every annotated route of ``data_dir`` and write its shards."""
+def _stage_inputs(cfg: Mapping[str, Any]) -> tuple[list[pd.DataFrame], dict[str, Any]]:
+    """The annotated route tables of ``data_dir`` and the planning arguments from the config."""
     data = Path(cfg["data_dir"])
     recordings, annotated = data / "recordings", data / "annotated"
     tables = []
@@ -188,18 +219,35 @@ def shards_stage(cfg: Mapping[str, Any]) -> dict[str, Any]:
         )
         tables.append(table)
     splits = cfg["splits"]
+    return tables, {
+        "recordings_root": recordings,
+        "renders_root": annotated,
+        "spec": SampleSpec(int(cfg["history"]), int(cfg["stride"]), tuple(cfg["renders"])),
+        "splits": SplitSpec(tuple(splits.get("val") or ()), tuple(splits.get("test") or ())),
+        "subsets": dict(cfg["subsets"]),
+        "training_selection": dict(cfg.get("training_selection") or {}),
+        "seed": int(cfg["seed"]),
+    }
+
+
+def plan_from_config(cfg: Mapping[str, Any]) -> tuple[SamplePlan, SampleSpec]:
+    """The shards stage's sample plan for a ``conf/shards.yaml`` config (the sample index)."""
+    tables, arguments = _stage_inputs(cfg)
+    return plan_samples(tables, **arguments), arguments["spec"]
+
+
+def shards_stage(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """The DVC stage: read every annotated route of ``data_dir`` and write its shards."""
+    tables, arguments = _stage_inputs(cfg)
     return write_shards(
         tables,
-        data / "shards",
-        recordings_root=recordings,
-        renders_root=annotated,
-        spec=SampleSpec(int(cfg["history"]), int(cfg["stride"]), tuple(cfg["renders"])),
-        splits=SplitSpec(tuple(splits.get("val") or ()), tuple(splits.get("test") or ())),
-        subsets=dict(cfg["subsets"]),
-        training_selection=dict(cfg.get("training_selection") or {}),
+        Path(cfg["data_dir"]) / "shards",
         samples_per_shard=int(cfg["samples_per_shard"]),
-        seed=int(cfg["seed"]),
+        **arguments,
     )
 
 
-__all__ = ["SplitSpec", "select_training_rows", "shards_stage", "subset_membership", "write_shards"]
+__all__ = [
+    "SamplePlan", "SplitSpec", "plan_from_config", "plan_samples", "select_training_rows",
+    "shards_stage", "subset_membership", "write_shards",
+]  # fmt: skip

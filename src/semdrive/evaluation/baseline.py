@@ -86,7 +86,14 @@ class GradientBoostingDriver:
 def run_baseline(cfg: DictConfig) -> dict[str, dict[str, float]]:
     """Fit on the training split, score the test split, write and log the metrics."""
     started = time.perf_counter()
-    train = ShardDataModule(cfg.shards_dir, batch_size=256, renders=(), camera=False)
+    train = ShardDataModule(
+        cfg.shards_dir,
+        batch_size=256,
+        renders=(),
+        camera=False,
+        samples_dir=cfg.get("samples_dir"),
+        train_every_n_frames=int(cfg.train_every_n_frames),
+    )
     every = int(cfg.train_every_n_frames)
     can = bool(cfg.can_speed)
     x, y, _ = _samples(train.split_dataloader("train", every), cfg.get("max_train_samples"), can)
@@ -95,7 +102,7 @@ def run_baseline(cfg: DictConfig) -> dict[str, dict[str, float]]:
     fitted = time.perf_counter()
     test = ShardDataModule(
         cfg.shards_dir, batch_size=256, renders=(), camera=False,
-        test_every_n_frames=int(cfg.test_every_n_frames),
+        samples_dir=cfg.get("samples_dir"), test_every_n_frames=int(cfg.test_every_n_frames),
     )  # fmt: skip
     x_test, human, metas = _samples(test.test_dataloader(), can_speed=can)
     subsets = list(cfg.evaluation.subsets)

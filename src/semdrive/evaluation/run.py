@@ -36,7 +36,7 @@ def fit_clusters(cfg: DictConfig) -> dict[str, Any]:
     """Fit and store the k-means clusters of the human drivelets of ``cfg.split``."""
     data = ShardDataModule(
         cfg.shards_dir, batch_size=256, renders=(), camera=False,
-        test_every_n_frames=int(cfg.every_n_frames),
+        samples_dir=cfg.get("samples_dir"), test_every_n_frames=int(cfg.every_n_frames),
     )  # fmt: skip
     if cfg.split != "test":
         raise ValueError(f"clusters are fitted on the evaluation split 'test', not {cfg.split!r}")

@@ -64,6 +64,7 @@ def datamodule_for(cfg: DictConfig) -> ShardDataModule:
         val_every_n_frames=int(cfg.data.get("val_every_n_frames", 1)),
         drop_feature_groups=tuple(int(g) for g in cfg.data.get("drop_feature_groups", ())),
         perception_dir=cfg.data.get("perception_dir"),
+        samples_dir=cfg.data.get("samples_dir"),
     )
 
 
