@@ -119,6 +119,8 @@ stages:
       - conf/clusters.yaml
       - src/semdrive/evaluation/drivelets.py
       - src/semdrive/evaluation/run.py
+      - src/semdrive/dataset/datamodule.py
+      - src/semdrive/dataset/index.py
       - data/${world}/shards
       - data/${world}/samples
     outs:
@@ -164,9 +166,9 @@ stages:
         - src/semdrive/evaluation/metrics.py
         - src/semdrive/evaluation/drivelets.py
         - src/semdrive/dataset/datamodule.py
-      - src/semdrive/dataset/index.py
+        - src/semdrive/dataset/index.py
         - data/${world}/shards
-      - data/${world}/samples
+        - data/${world}/samples
         - data/${world}/evaluation/drivelet_clusters.json
       outs:
         - data/${world}/evaluation/${key}/predictions.parquet

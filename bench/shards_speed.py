@@ -1,4 +1,6 @@
-"""Shard throughput: reading samples from WebDataset shards vs. the raw Drive360 layout.
+"""Shard throughput: reading samples from WebDataset shards vs. the raw Drive360 layout,
+and what a render + semantic-map model reads from the shards vs. the sample index
+(``semdrive samples``).
 
 Reads the same number of training samples (decoded to tensors by the same
 ``SampleDecoder``) once from the ``shards`` stage's tar files and once from
@@ -96,12 +98,31 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             shutil.rmtree(out)
 
-    results: dict[str, list[float]] = {"shards": [], "raw": [], "write": []}
+    def model_inputs(samples_dir: Path | None) -> float:
+        """Training batches of 32 with the inputs of a render + semantic-map model."""
+        dm = ShardDataModule(
+            str(data / "shards"), batch_size=32, render_size=(64, 64), camera=False,
+            samples_dir=samples_dir, train_every_n_frames=2,
+        )  # fmt: skip
+        dm.select_inputs(["here", "features"])
+        loader = dm._loader("train", train=True, every_n_frames=2)
+        batches = max(1, args.samples // 32)
+        started = time.perf_counter()
+        count = sum(len(b["meta"]) for b in itertools.islice(loader, batches))
+        return count / (time.perf_counter() - started)
+
+    index_dir = data / "samples"
+    results: dict[str, list[float]] = {
+        "shards": [], "raw": [], "write": [], "inputs_shards": [], "inputs_index": []
+    }  # fmt: skip
     for _ in range(args.repeats):
+        if index_dir.is_dir():
+            results["inputs_shards"].append(model_inputs(None))
+            results["inputs_index"].append(model_inputs(index_dir))
         results["shards"].append(from_shards())
         results["raw"].append(from_raw())
         results["write"].append(write())
-    median = {k: round(statistics.median(v), 1) for k, v in results.items()}
+    median = {k: round(statistics.median(v), 1) for k, v in results.items() if v}
     print(
         json.dumps(
             {
@@ -113,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
                 "read_samples_per_s_raw_layout": median["raw"],
                 "shards_over_raw": round(median["shards"] / median["raw"], 2),
                 "write_samples_per_s": median["write"],
+                "model_inputs_samples_per_s_shards": median.get("inputs_shards"),
+                "model_inputs_samples_per_s_index": median.get("inputs_index"),
                 "torch_threads": torch.get_num_threads(),
                 "load_average": os.getloadavg()[0],
             },

@@ -8,7 +8,10 @@ defaults:
   - _self_
 
 _target_: semdrive.training.imitation.ImitationModule
-lr: 1.0e-4                  # peak rate of the schedule (the paper's Adam rate)
+# Peak rate of the schedule, chosen by `+hparams_search=lr` on the validation split (maps_only,
+# batch 32, 5 epochs; best val/loss: 1e-4 0.73 after 1 epoch, 3e-4 0.479, 1e-3 0.380,
+# 3e-3 0.405). The paper's Adam rate is 1e-4 at batch 8.
+lr: 1.0e-3
 warmup_fraction: 0.05       # linear warm-up over this share of the planned steps,
 min_lr_factor: 0.05         # then a half cosine down to this share of lr
 

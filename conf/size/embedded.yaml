@@ -16,16 +16,16 @@ batch_size: 32
 # An epoch is 100 batches (3,200 sequences), each followed by a validation pass over one
 # sample per second of the validation routes; training stops when val/loss has not improved
 # for `early_stopping_patience` epochs, or at the cap: `epochs`, or the experiment's entry
-# in `epochs_by_experiment`. The caps give each model about 4-6 minutes on one core, so
-# cheap models see more sequences than costly ones (camera 96k, maps 48k, masks 25.6k).
-epochs: 8
+# in `epochs_by_experiment`. The caps give each model about 3-5 minutes on one core, so
+# cheap models see more sequences than costly ones (camera 64k, maps 32k, masks 19.2k).
+epochs: 6
 train_batches_per_epoch: 100
 val_batches_per_epoch: null  # all of data.val_every_n_frames' samples
 early_stopping_patience: 3
 epochs_by_experiment:
-  camera: 30
-  semantic: 30
-  xu2017: 30
-  maps_only: 15
-  render: 12
-  hecker2018: 12
+  camera: 20
+  semantic: 20
+  xu2017: 20
+  maps_only: 10
+  render: 8
+  hecker2018: 8

@@ -364,6 +364,50 @@ def attention_figure(table: pd.DataFrame, name: str, path: Path, top: int = 6) -
     return name
 
 
+def traffic_light_attention(
+    evaluation_dir: Path, name: str, near_m: float = 30.0, away_m: float = 80.0
+) -> dict[str, Any] | None:
+    """Mean attention weight of the traffic-light class within ``near_m`` of a light and
+    away from lights (none within ``away_m``), per seed's test predictions of ``name``."""
+    folder = evaluation_dir / name
+    paths = sorted(folder.glob("seed*/predictions.parquet")) or sorted(
+        folder.glob("predictions.parquet")
+    )
+    per_seed = []
+    for path in paths:
+        table = pd.read_parquet(path)
+        if "attention_traffic_light" not in table:
+            return None
+        distance = table["distance_to_traffic_light_m"]
+        near = table.loc[distance < near_m, "attention_traffic_light"]
+        away = table.loc[~(distance < away_m), "attention_traffic_light"]
+        per_seed.append((float(near.mean()), float(away.mean()), len(near), len(away)))
+    if not per_seed:
+        return None
+    near_mean, away_mean = np.array([p[0] for p in per_seed]), np.array([p[1] for p in per_seed])
+    return {
+        "model": name, "near_m": near_m, "away_m": away_m, "seeds": len(per_seed),
+        "near": float(near_mean.mean()), "away": float(away_mean.mean()),
+        "higher_near_in_seeds": int((near_mean > away_mean).sum()),
+        "near_samples": per_seed[0][2], "away_samples": per_seed[0][3],
+    }  # fmt: skip
+
+
+def _traffic_light_markdown(rows: Sequence[dict[str, Any]]) -> str:
+    if not rows:
+        return ""
+    lines = ["", "## Attention near traffic lights", "",
+             "Mean weight of the traffic-light class at step t, test split (mean over seeds):", "",
+             "| model | within 30 m of a light | away (none within 80 m) | seeds higher near |",
+             "|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        lines.append(
+            f"| {r['model']} | {r['near']:.3f} ({r['near_samples']} samples) | "
+            f"{r['away']:.3f} ({r['away_samples']}) | {r['higher_near_in_seeds']}/{r['seeds']} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def learning_curves(
     tracking_uri: str, runs: dict[str, Sequence[Any]]
 ) -> dict[str, list[dict[str, tuple[np.ndarray, np.ndarray]]]]:
@@ -452,10 +496,16 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
     markdown = _markdown(table, counts, title)
     verdicts = claim_verdicts(table)
     markdown += _claims_markdown(verdicts)
+    lights = [
+        row
+        for name in cfg.attention_models
+        if (row := traffic_light_attention(Path(cfg.evaluation_dir), name)) is not None
+    ]
+    markdown += _traffic_light_markdown(lights)
     markdown += ablation_markdown(Path(cfg.ablation_file))
     with atomic_path(out_dir / "results.md") as tmp:
         tmp.write_text(markdown)
-    written = {"table": str(out_dir / "results.md"), "claims": verdicts}
+    written = {"table": str(out_dir / "results.md"), "claims": verdicts, "lights": lights}
     tolerance_figure(table, out_dir / "tolerance_bands.png", title)
     written["tolerance_bands"] = str(out_dir / "tolerance_bands.png")
     curves = learning_curves(cfg.mlflow.tracking_uri, runs)
