@@ -57,6 +57,7 @@ stages:
       - src/semdrive/perception/cache.py
       - src/semdrive/perception/segmentation.py
       - data/${world}/recordings
+      - data/${world}/samples
       - data/${world}/segmentation/model.pt
     outs:
       - data/${world}/perception

@@ -17,15 +17,15 @@ batch_size: 32
 # sample per second of the validation routes; training stops when val/loss has not improved
 # for `early_stopping_patience` epochs, or at the cap: `epochs`, or the experiment's entry
 # in `epochs_by_experiment`. The caps give each model about 3-5 minutes on one core, so
-# cheap models see more sequences than costly ones (camera 64k, maps 32k, masks 19.2k).
-epochs: 6
+# cheap models see more sequences than costly ones (camera 48k, maps 25.6k, masks 16k).
+epochs: 5
 train_batches_per_epoch: 100
 val_batches_per_epoch: null  # all of data.val_every_n_frames' samples
 early_stopping_patience: 3
 epochs_by_experiment:
-  camera: 20
-  semantic: 20
-  xu2017: 20
-  maps_only: 10
-  render: 8
-  hecker2018: 8
+  camera: 15
+  semantic: 15
+  xu2017: 15
+  maps_only: 8
+  render: 6
+  hecker2018: 6

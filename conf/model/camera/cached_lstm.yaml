@@ -16,10 +16,10 @@ encoder:                    # built by FrontCamera with mask_classes = 0 or 19
   _partial_: true
   latent_dim: ${size.camera_latent}
   # The cache's shapes: the training entry point reads them from the perception stage's
-  # perception.json into `data.perception` (defaults: conf/perception.yaml's).
+  # perception.json into `data.perception` (null: conf/perception.yaml's defaults).
   feature_channels: ${oc.select:data.perception.feature_channels,960}
-  feature_grid: ${oc.select:data.perception.feature_grid,[4,2]}
-  mask_size: ${oc.select:data.perception.mask_size,[32,18]}
+  feature_grid: ${oc.select:data.perception.feature_grid,null}
+  mask_size: ${oc.select:data.perception.mask_size,null}
   projection_channels: 32
   cnn_channels: [32, 64]
   flow: true                # false: no motion cue besides what the masks show

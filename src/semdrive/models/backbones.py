@@ -106,8 +106,9 @@ class CachedFrameEncoder(nn.Module):
         mask_classes: confidence-mask channels the CNN reads besides the flow (0 or 19).
         latent_dim: width of ``z_I``.
         feature_channels: channels of the cached backbone features.
-        feature_grid: (width, height) cells of the cached features.
-        mask_size: (width, height) of the cached masks and flow.
+        feature_grid: (width, height) cells of the cached features; ``None`` = (4, 2), the
+            perception stage's default.
+        mask_size: (width, height) of the cached masks and flow; ``None`` = (32, 18).
         projection_channels: channels the features are projected to, per cell.
         cnn_channels: channels of the two stride-2 convolutions over flow + masks.
         flow: read the optical flow (motion, hence speed); ``False`` = masks only.
@@ -118,8 +119,8 @@ class CachedFrameEncoder(nn.Module):
         mask_classes: int = 0,
         latent_dim: int = 256,
         feature_channels: int = 960,
-        feature_grid: tuple[int, int] = (4, 2),
-        mask_size: tuple[int, int] = (32, 18),
+        feature_grid: tuple[int, int] | None = None,
+        mask_size: tuple[int, int] | None = None,
         projection_channels: int = 32,
         cnn_channels: tuple[int, int] = (32, 64),
         flow: bool = True,
@@ -127,7 +128,8 @@ class CachedFrameEncoder(nn.Module):
         super().__init__()
         self.mask_classes = mask_classes
         self.flow = flow
-        grid_w, grid_h = feature_grid
+        grid_w, grid_h = feature_grid or (4, 2)
+        mask_size = mask_size or (32, 18)
         self.project_features = nn.Sequential(
             nn.Conv2d(feature_channels, projection_channels, 1), nn.ReLU(inplace=True), nn.Flatten()
         )

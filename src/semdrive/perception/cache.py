@@ -125,8 +125,10 @@ def cache_route(
     segmentation: FrozenSegmentation,
     spec: CacheSpec,
     out: Path,
+    only: set[tuple[int, int]] | None = None,
 ) -> dict[str, int]:
-    """Write one route's arrays; return frame counts (cached, skipped unreadable)."""
+    """Write one route's arrays; return frame counts (cached, skipped unreadable). ``only``:
+    the (chapter, frame) pairs to cache, else every ``frame_step``-th frame."""
     rows = rows.sort_values(["chapter", "frame"], kind="stable")
     flow = FlowEstimator(spec.mask_size)
     kept: list[tuple[int, int]] = []
@@ -146,6 +148,10 @@ def cache_route(
 
     chapters, numbers = rows["chapter"].to_numpy(), rows["frame"].to_numpy()
     wanted = numbers % spec.frame_step == 0
+    if only is not None:
+        wanted &= np.array(
+            [(int(c), int(f)) in only for c, f in zip(chapters, numbers, strict=True)]
+        )
     # the frame before a cached one is read too: the flow needs it
     needed = wanted | np.r_[wanted[1:], False]
     for i in np.flatnonzero(needed):
@@ -182,8 +188,10 @@ def write_cache(
     segmentation: FrozenSegmentation,
     spec: CacheSpec = CacheSpec(),
     routes: Sequence[str] | None = None,
+    only: Mapping[str, set[tuple[int, int]]] | None = None,
 ) -> dict[str, Any]:
-    """Cache every frame of every route (or of ``routes``) under ``recordings``."""
+    """Cache every ``frame_step``-th frame of every route (or of ``routes``) under
+    ``recordings``; with ``only`` (route -> (chapter, frame) pairs) just those."""
     started = time.perf_counter()
     root = Path(recordings)
     table, _ = read_recordings(root, image_check="none")
@@ -195,7 +203,10 @@ def write_cache(
     per_route = {}
     with atomic_dir(out_dir) as tmp:
         for route, rows in table.groupby("route", sort=True):
-            per_route[str(route)] = cache_route(rows, root, segmentation, spec, tmp / str(route))
+            wanted = None if only is None else only.get(str(route), set())
+            per_route[str(route)] = cache_route(
+                rows, root, segmentation, spec, tmp / str(route), wanted
+            )
             log.info("perception %s: %s", route, per_route[str(route)])
         frames = sum(r["frames"] for r in per_route.values())
         elapsed = time.perf_counter() - started
@@ -235,7 +246,26 @@ def perception_stage(cfg: Mapping[str, Any]) -> dict[str, Any]:
         batch_size=int(cfg["batch_size"]),
     )
     segmentation = load_segmentation(checkpoint)
-    return write_cache(cfg["recordings"], cfg["out_dir"], segmentation, spec, cfg.get("routes"))
+    only = frames_of_samples(cfg["samples_dir"]) if cfg.get("samples_dir") else None
+    return write_cache(
+        cfg["recordings"], cfg["out_dir"], segmentation, spec, cfg.get("routes"), only
+    )
+
+
+def frames_of_samples(samples_dir: Path | str) -> dict[str, set[tuple[int, int]]]:
+    """Route -> the (chapter, frame) pairs the sample index's samples read (K each)."""
+    folder = Path(samples_dir)
+    info = json.loads((folder / "index.json").read_text())
+    history, stride = int(info["spec"]["history"]), int(info["spec"]["stride"])
+    frames: dict[str, set[tuple[int, int]]] = {}
+    for split in ("train", "val", "test"):
+        with (folder / split / "meta.jsonl").open() as f:
+            for line in f:
+                meta = json.loads(line)
+                pairs = frames.setdefault(str(meta["route"]), set())
+                for k in range(history):
+                    pairs.add((int(meta["chapter"]), int(meta["frame"]) - k * stride))
+    return frames
 
 
 class PerceptionCache:
