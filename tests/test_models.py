@@ -357,7 +357,11 @@ def test_early_stopping_is_configured_by_the_size() -> None:
 
     cfg = compose_experiment("maps_only", size="embedded")
     stops = [c for c in training_callbacks(cfg, Path("unused")) if isinstance(c, EarlyStopping)]
-    assert len(stops) == 1 and stops[0].monitor == "val/loss" and stops[0].patience == 2
+    assert (
+        len(stops) == 1
+        and stops[0].monitor == "val/loss"
+        and stops[0].patience == cfg.size.early_stopping_patience == 3
+    )
     cfg.size.early_stopping_patience = None
     assert not any(isinstance(c, EarlyStopping) for c in training_callbacks(cfg, Path(".")))
 
