@@ -85,6 +85,10 @@ def test_reading_a_history_and_a_missing_frame(cached: tuple[Path, dict]) -> Non
     assert arrays["masks"].shape == (3, 19, 9, 16) and arrays["flow"].shape == (3, 2, 9, 16)
     with pytest.raises(KeyError, match="not in the cache"):
         cache.read("city_00", 0, [3], ["masks"])  # odd frames are not cached
+    # the unreadable frame (chapter 0, frame 4) is missing: the DataModule skips its samples
+    assert cache.has({"route": "city_00", "chapter": 0}, [0, 2])
+    assert not cache.has({"route": "city_00", "chapter": 0}, [2, 4])
+    assert not cache.has({"route": "nowhere_00", "chapter": 0}, [0])
     with pytest.raises(KeyError, match="not in the perception cache"):
         cache.read("nowhere_00", 0, [0], ["masks"])
     with pytest.raises(FileNotFoundError, match="perception stage"):

@@ -114,7 +114,7 @@ class SampleDecoder:
         meta = sample["meta.json"]
         meta = json.loads(meta.decode() if isinstance(meta, bytes) else meta)
         if self.cached:
-            out.update(self._from_cache(meta))
+            out.update(self.from_cache(meta))
         out["features"] = torch.from_numpy(np.load(io.BytesIO(sample["feat.npy"])))
         if self.dropped_feature_columns:  # feature-group ablation: the group carries nothing
             out["features"][:, self.dropped_feature_columns] = 0.0
@@ -124,10 +124,14 @@ class SampleDecoder:
         out["meta"] = meta
         return out
 
-    def _from_cache(self, meta: Mapping[str, Any]) -> dict[str, torch.Tensor]:
-        """The cached arrays of the sample's K history frames (frame t last)."""
+    def history_frames(self, meta: Mapping[str, Any]) -> list[int]:
+        """Frame numbers of the sample's K history steps, oldest first."""
         last = int(meta["frame"])
-        frames = [last - (self.history - 1 - k) * self.stride for k in range(self.history)]
+        return [last - (self.history - 1 - k) * self.stride for k in range(self.history)]
+
+    def from_cache(self, meta: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """The cached arrays of the sample's K history frames (frame t last)."""
+        frames = self.history_frames(meta)
         names = [CACHE_KEYS[key] for key in self.cached]
         arrays = self.cache.read(str(meta["route"]), int(meta["chapter"]), frames, names)
         out = {}
@@ -178,7 +182,19 @@ class IndexedSamples(Dataset):
         self.index = index
         self.decoder = decoder
         frames = np.array([m["frame"] for m in index.meta], dtype=np.int64)
-        self.rows = np.flatnonzero(frames % every_n_frames == 0)
+        rows = np.flatnonzero(frames % every_n_frames == 0)
+        if decoder.cached:  # a frame the cache lacks (unreadable image): skip, counted
+            cached = [decoder.cache.has(index.meta[r], decoder.history_frames(index.meta[r]))
+                      for r in rows]  # fmt: skip
+            self.skipped = int(len(rows) - sum(cached))
+            if self.skipped:
+                log.warning(
+                    "%s: %d samples skipped, frames missing from the perception cache",
+                    index.split,
+                    self.skipped,
+                )
+            rows = rows[np.asarray(cached, dtype=bool)]
+        self.rows = rows
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -190,7 +206,7 @@ class IndexedSamples(Dataset):
         for render in decoder.renders:
             out[render] = torch.from_numpy(np.array(self.index.render(render)[row : row + 1]))
         if decoder.cached:
-            out.update(decoder._from_cache(meta))
+            out.update(decoder.from_cache(meta))
         features = torch.from_numpy(np.array(self.index.features[row]))
         if decoder.dropped_feature_columns:
             features[:, decoder.dropped_feature_columns] = 0.0

@@ -305,6 +305,15 @@ class PerceptionCache:
             self._routes[route] = (index, arrays)
         return self._routes[route]
 
+    def has(self, meta: Mapping[str, Any], frames: Sequence[int]) -> bool:
+        """Whether every one of ``frames`` of the sample's route and chapter is cached."""
+        try:
+            index, _ = self._route(str(meta["route"]))
+        except KeyError:
+            return False
+        chapter = int(meta["chapter"])
+        return all((chapter, int(f)) in index for f in frames)
+
     def read(
         self, route: str, chapter: int, frames: Sequence[int], names: Sequence[str]
     ) -> dict[str, np.ndarray]:
