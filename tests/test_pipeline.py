@@ -268,6 +268,8 @@ def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated:
     assert gbm["S A_v ↓"] == pytest.approx(evaluated["metrics"]["gbm_semantic"]["S"]["A_v_kmh2"])
     markdown = (out / "results.md").read_text()
     assert re.search(r"\| camera +\| 1 +\| ✓ ", markdown)
+    # the attention model's traffic-light weight near and away from lights, per seed
+    assert re.search(r"## Attention near traffic lights[\s\S]*\| attention \| (nan|-?\d)", markdown)
     # learning curves: loss per epoch against the sequences seen (tiny: 1 epoch x 4 x 2)
     runs = latest_runs(evaluated["tracking_uri"], "semdrive", ["camera"], str(tiny_shards), "tiny")
     curves = learning_curves(evaluated["tracking_uri"], runs)["camera"][0]  # its one seed
