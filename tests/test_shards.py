@@ -216,6 +216,10 @@ def test_the_sample_index_holds_the_shards_samples(tmp_path: Path) -> None:
         fast.uses_index("test", 4) and fast.uses_index("val", 4) and not slow.uses_index("test", 4)
     )
     assert not fast.uses_index("test", 2)  # a finer step than the index holds: the shards
+    from semdrive.dataset.index import SampleIndex
+
+    assert info["renders"] == ["here"]  # a render the index lacks is read from the shards
+    assert not SampleIndex.usable(tmp_path / "samples", "test", 4, 16, ("tomtom",))
     for split in ("train", "val", "test"):
         every = steps[f"{split}_every_n_frames"]
 

@@ -310,7 +310,7 @@ class ShardDataModule(L.LightningDataModule):
         index exists, has the frame step and render size, and the model reads no pixels."""
         size = self.render_size[0] if self.render_size and self.decoder.renders else None
         return not self.decoder.camera and SampleIndex.usable(
-            self.samples_dir, split, every_n_frames, size
+            self.samples_dir, split, every_n_frames, size, self.decoder.renders
         )
 
     def _loader(self, split: str, train: bool, epoch: int = 0, every_n_frames: int = 1) -> Iterator:

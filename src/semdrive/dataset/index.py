@@ -62,6 +62,12 @@ def write_index(
     started = time.perf_counter()
     counts: dict[str, int] = {}
     size = (int(render_size), int(render_size))
+    # renders every route has (a Drive360 copy may lack one): only those are stored
+    assemblers = [a for items in plan.per_split.values() for a, _ in items]
+    renders = [
+        r for r in spec.renders
+        if all(a.renders_root is not None and r in a.table for a in assemblers)
+    ]  # fmt: skip
     with atomic_dir(out_dir) as tmp:
         for split in SPLITS:
             step = int(every_n_frames[split])
@@ -75,7 +81,7 @@ def write_index(
                 folder / "features.npy", _stack([a.features[r] for a, _, r in rows], np.float32)
             )
             np.save(folder / "target.npy", _stack([a.target(t) for a, t, _ in rows], np.float32))
-            for render in spec.renders:
+            for render in renders:
                 images = []
                 for a, t, _ in rows:
                     path = a.renders_root / a.table[render].iat[t]
@@ -89,7 +95,7 @@ def write_index(
             "samples": counts,
             "every_n_frames": {s: int(every_n_frames[s]) for s in SPLITS},
             "render_size": int(render_size),
-            "renders": list(spec.renders),
+            "renders": renders,
             "spec": {"history": spec.history, "stride": spec.stride},
             "write_s": round(time.perf_counter() - started, 1),
         }
@@ -129,16 +135,21 @@ class SampleIndex:
 
     @classmethod
     def usable(
-        cls, folder: Path | str | None, split: str, every_n_frames: int, render_size: int | None
+        cls,
+        folder: Path | str | None,
+        split: str,
+        every_n_frames: int,
+        render_size: int | None,
+        renders: tuple[str, ...] = (),
     ) -> bool:
-        """Whether the index at ``folder`` serves this split at this frame step and render
-        size (its step must divide the requested one)."""
+        """Whether the index at ``folder`` serves this split at this frame step, render size
+        and renders (its step must divide the requested one)."""
         if folder is None or not (Path(folder) / INDEX_FILE).is_file():
             return False
         info = json.loads((Path(folder) / INDEX_FILE).read_text())
         step_ok = every_n_frames % int(info["every_n_frames"][split]) == 0
         size_ok = render_size is None or int(info["render_size"]) == int(render_size)
-        return step_ok and size_ok
+        return step_ok and size_ok and set(renders) <= set(info["renders"])
 
 
 def samples_stage(cfg: Mapping[str, Any]) -> dict[str, Any]:
