@@ -322,9 +322,7 @@ class ShardDataModule(L.LightningDataModule):
         if train:
             # Resampled shards: every rank and worker draws its own seeded shard stream
             # (the worker seed mixes in rank and worker id), so DDP needs no even split.
-            # The seed includes the epoch: each epoch draws new samples, and a run resumed
-            # at epoch e draws what an uninterrupted run draws there.
-            seed = self.seed * 1_000_003 + epoch
+            seed = self._epoch_seed(epoch)
             stages = [
                 wds.ResampledShards(urls, seed=seed, deterministic=True),
                 wds.tarfile_to_samples(handler=self.skips),
@@ -348,12 +346,19 @@ class ShardDataModule(L.LightningDataModule):
         )
         loader = wds.WebLoader(pipeline, batch_size=None, num_workers=self.num_workers)
         if train:
-            world = self.trainer.world_size if self.trainer is not None else 1
-            per_epoch = self.train_batches_per_epoch or max(
-                1, self.stats["samples"]["train"] // (self.batch_size * world * every_n_frames)
-            )
-            loader = loader.with_epoch(per_epoch)
+            samples = self.stats["samples"]["train"] // every_n_frames
+            loader = loader.with_epoch(self._train_batches(samples))
         return loader
+
+    def _train_batches(self, samples: int) -> int:
+        """Training batches per epoch (per rank): the size's, else one pass over ``samples``."""
+        world = self.trainer.world_size if self.trainer is not None else 1
+        return self.train_batches_per_epoch or max(1, samples // (self.batch_size * world))
+
+    def _epoch_seed(self, epoch: int) -> int:
+        """Each epoch draws new samples; a run resumed at epoch e draws what an uninterrupted
+        run draws there."""
+        return self.seed * 1_000_003 + epoch
 
     def _index_loader(
         self, split: str, train: bool, epoch: int, every_n_frames: int
@@ -363,11 +368,8 @@ class ShardDataModule(L.LightningDataModule):
             raise ValueError(f"no {split} samples in the sample index {self.samples_dir}")
         sampler = None
         if train:  # drawn with replacement, seeded per epoch like the shard stream
-            world = self.trainer.world_size if self.trainer is not None else 1
-            per_epoch = self.train_batches_per_epoch or max(
-                1, len(dataset) // (self.batch_size * world)
-            )
-            generator = torch.Generator().manual_seed(self.seed * 1_000_003 + epoch)
+            per_epoch = self._train_batches(len(dataset))
+            generator = torch.Generator().manual_seed(self._epoch_seed(epoch))
             sampler = torch.utils.data.RandomSampler(
                 dataset, replacement=True, num_samples=per_epoch * self.batch_size,
                 generator=generator,
