@@ -1,20 +1,22 @@
 """Evaluate one trained model: ``python src/evaluate.py +experiment=attention [overrides]``.
 
-Reads ``checkpoint_dir/last.ckpt`` and the test shards; see conf/evaluate.yaml.
+Reads ``checkpoint_dir/last.ckpt`` and the test samples; see conf/evaluate.yaml.
 """
 
 from __future__ import annotations
 
-import hydra
 from omegaconf import DictConfig
 
+from semdrive.errors import hydra_entry
 
-@hydra.main(config_path="../conf", config_name="evaluate", version_base="1.3")
-def main(cfg: DictConfig) -> None:
+
+def evaluate(cfg: DictConfig) -> None:
     from semdrive.evaluation.run import evaluate
 
     evaluate(cfg)
 
+
+main = hydra_entry("evaluate", evaluate)
 
 if __name__ == "__main__":
     main()

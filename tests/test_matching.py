@@ -16,9 +16,9 @@ from semdrive.maps.matching import (
     MatchStatus,
     Ubodt,
     distinct_fix_rows,
-    match_csv,
 )
 from semdrive.maps.roadmap import RoadMap
+from semdrive.maps.trace_csv import match_csv
 from test_roadmap import ORIGIN, OsmBuilder, one_way_block, t_junction
 
 
@@ -243,7 +243,7 @@ def test_match_csv_file_and_folder(tmp_path: Path) -> None:
     _write_trace(tmp_path / "trace.csv", rm, t, nx, ny)
     out = tmp_path / "out" / "matched.csv"
     written = match_csv(osm, tmp_path / "trace.csv", out)
-    assert written == [out]
+    assert list(written) == [out]
     df = pd.read_csv(out)
     assert list(df.columns[:4]) == ["time", "lat", "lon", "speed"]
     assert {"matched_lat", "matched_lon", "osm_way_id", "match_status"} <= set(df.columns)
@@ -261,6 +261,7 @@ def test_match_csv_file_and_folder(tmp_path: Path) -> None:
     )
     written = match_csv(osm, folder, tmp_path / "outdir")
     assert sorted(p.name for p in written) == ["a.csv", "b.csv"]
+    assert written[tmp_path / "outdir" / "b.csv"]["unmatched"] == 3
     b = pd.read_csv(tmp_path / "outdir" / "b.csv")
     assert b["matched_lat"].isna().all() and b["osm_way_id"].isna().all()
     assert (b["match_status"] == "unmatched").all()
@@ -268,6 +269,39 @@ def test_match_csv_file_and_folder(tmp_path: Path) -> None:
     pd.DataFrame({"t": [0.0], "x": [1.0]}).to_csv(bad, index=False)
     with pytest.raises(ValueError, match="columns"):
         match_csv(osm, bad, tmp_path / "bad_out.csv")
+
+
+def test_rows_without_a_fix_are_never_matched(tmp_path: Path) -> None:
+    """NaN or text GPS rows are interpolated along the route (status ``interpolated``) or
+    ``invalid``, counted; a trace with no usable fix at all is an error naming the file."""
+    osm = t_junction().write(tmp_path / "t.osm")
+    rm = RoadMap.from_osm(osm, origin_latlon=ORIGIN)
+    t, x, y = drive([(0, 0), (200, 0)], speed_mps=10.0)
+    lat, lon = rm.to_latlon(x, y)
+    frame = pd.DataFrame({"time": t, "lat": lat.astype(object), "lon": lon})
+    frame.loc[5, "lat"] = np.nan
+    frame.loc[8, "lat"] = "no fix"
+    frame.loc[len(frame) - 1, "lon"] = np.nan  # after the last fix: nothing to place it on
+    frame.to_csv(tmp_path / "gaps.csv", index=False)
+    written = match_csv(osm, tmp_path / "gaps.csv", tmp_path / "gaps_out.csv")
+    out = pd.read_csv(tmp_path / "gaps_out.csv")
+    assert out.loc[5, "match_status"] == "interpolated"
+    assert out.loc[8, "match_status"] == "interpolated"
+    assert np.isfinite(out.loc[[5, 8], "matched_lat"]).all()
+    assert out.loc[len(out) - 1, "match_status"] in ("interpolated", "invalid")
+    counts = written[tmp_path / "gaps_out.csv"]
+    assert sum(counts.values()) == len(frame)
+    assert counts["matched"] == len(frame) - 3
+    assert counts["interpolated"] + counts["invalid"] == 3
+
+    pd.DataFrame({"time": [0, 1, 2], "lat": [np.nan] * 3, "lon": ["x", "y", "z"]}).to_csv(
+        tmp_path / "nan.csv", index=False
+    )
+    with pytest.raises(ValueError, match=r"nan\.csv: no usable GPS fix in 3 rows"):
+        match_csv(osm, tmp_path / "nan.csv", tmp_path / "nan_out.csv")
+    (tmp_path / "empty.csv").write_text("")
+    with pytest.raises(ValueError, match=r"empty\.csv: not a readable CSV"):
+        match_csv(osm, tmp_path / "empty.csv", tmp_path / "empty_out.csv")
 
 
 def test_recording_columns_10hz(tmp_path: Path) -> None:

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from semdrive.config import load_config, to_dict
+from semdrive.errors import reported_as_one_line
 
 log = logging.getLogger("semdrive")
 
@@ -53,7 +54,11 @@ def _matching(args: argparse.Namespace) -> int:
     summary = match_recordings(
         data / "recordings", data / "matched", MatcherConfig(**cfg["matcher"])
     )
-    print(json.dumps({"fixes": summary["fixes"], "routes": len(summary["routes"])}))
+    print(
+        json.dumps(
+            {"fixes": summary["fixes"], "routes": len(summary["routes"]), "rows": summary["rows"]}
+        )
+    )
     return 0
 
 
@@ -142,9 +147,10 @@ def _annotate(args: argparse.Namespace) -> int:
 
 
 def _match(args: argparse.Namespace) -> int:
-    from semdrive.maps.matching import match_csv
+    from semdrive.maps.trace_csv import match_csv
 
-    match_csv(args.map, args.gps, args.out)
+    for path, counts in match_csv(args.map, args.gps, args.out).items():
+        print(json.dumps({"out": str(path), "rows": counts}))
     return 0
 
 
@@ -205,10 +211,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(name)s %(levelname)s: %(message)s",
     )
     try:
-        return int(args.run(args))
-    except (FileNotFoundError, ValueError) as error:
-        log.error("%s", error)
-        return 2
+        with reported_as_one_line():
+            return int(args.run(args))
+    except SystemExit as stop:
+        return int(stop.code or 0)
 
 
 if __name__ == "__main__":

@@ -83,8 +83,11 @@ def log_to_mlflow(cfg: DictConfig, metrics: dict[str, float]) -> str | None:
 
 def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
     """Score one trained experiment on the test split; return the nested metrics."""
+    checkpoint = Path(cfg.checkpoint_dir) / "last.ckpt"
+    if not checkpoint.is_file():
+        raise FileNotFoundError(f"no checkpoint {checkpoint}: train {cfg.experiment.name} first")
     cfg, datamodule, module = prepare(cfg)
-    load_checkpoint(module, Path(cfg.checkpoint_dir) / "last.ckpt")
+    load_checkpoint(module, checkpoint)
     started = time.perf_counter()
     subsets = list(cfg.evaluation.subsets)
     table = predict_table(module.net, datamodule.test_dataloader(), subsets)

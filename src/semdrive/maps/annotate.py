@@ -44,8 +44,6 @@ from semdrive.maps.matching import (
     MatcherConfig,
     MatchResult,
     RowMatch,
-    trace_arrays,
-    with_matched_columns,
 )
 from semdrive.maps.render import (
     HERE_STYLE,
@@ -60,6 +58,13 @@ from semdrive.maps.render import (
 )
 from semdrive.maps.roadmap import RoadMap
 from semdrive.maps.route import RouteTrack
+from semdrive.maps.trace_csv import (
+    naming_file,
+    read_trace_csv,
+    trace_arrays,
+    trace_files,
+    with_matched_columns,
+)
 from semdrive.recording.writer import image_path
 
 log = logging.getLogger(__name__)
@@ -246,7 +251,9 @@ def annotate_frame(
     result, rows = matcher.match_held_fixes(t, lat, lon)
     track = RouteTrack.from_match(result, rows)
     out = with_matched_columns(frame, rows)
+    counts = rows.status_counts()
     out = _with_features(out, annotator.features(track))
+    out.attrs["match_status_counts"] = counts
     out.attrs["unmatched_rows"] = _count_unmatched(track, renders_prefix or "trace")
     if renders_dir is not None:
         chapter = out["chapter"].to_numpy() if "chapter" in out.columns else None
@@ -285,24 +292,16 @@ def annotate_csv(
     (then ``out_path`` is a folder receiving one CSV per input under the same name, and renders go
     to ``renders_dir/<input stem>/``). The map, matcher and renderers are built once. Returns the
     written CSV paths."""
-    gps = Path(gps_path)
-    out = Path(out_path)
-    if gps.is_dir():
-        inputs = sorted(p for p in gps.iterdir() if p.suffix.lower() == ".csv" and p.is_file())
-        if not inputs:
-            raise FileNotFoundError(f"no .csv file in {gps}")
-        targets = [out / p.name for p in inputs]
-        prefixes = [p.stem for p in inputs]
-    elif gps.is_file():
-        inputs, targets, prefixes = [gps], [out], [""]
-    else:
-        raise FileNotFoundError(f"GPS trace not found: {gps}")
+    pairs = trace_files(gps_path, out_path)
+    folder = Path(gps_path).is_dir()
     road_map = RoadMap.from_osm(map_path)
     matcher = MapMatcher(road_map, matcher_config)
     annotator = Annotator(road_map, config)
     renders = Path(renders_dir) if renders_dir is not None else None
-    for src, dst, prefix in zip(inputs, targets, prefixes, strict=True):
-        frame = annotate_frame(annotator, matcher, pd.read_csv(src), renders, prefix)
+    for src, dst in pairs:
+        with naming_file(src):
+            trace = read_trace_csv(src)
+            frame = annotate_frame(annotator, matcher, trace, renders, src.stem if folder else "")
         write_csv(to_csv_frame(frame), dst)
-        log.info("annotated %s -> %s (%d rows)", src, dst, len(frame))
-    return targets
+        log.info("annotated %s -> %s: rows %s", src, dst, frame.attrs["match_status_counts"])
+    return [dst for _, dst in pairs]

@@ -34,20 +34,18 @@ dropping an edge the head overshot onto when the car then went another way.
 Costs are negative log-likelihoods (nats). All positions are in the road map's metric frame.
 
 Use :class:`MapMatcher` (``match`` for fixes, ``match_held_fixes`` for 10 Hz rows that hold the
-last 1 Hz fix), or :func:`match_csv` for the ``semdrive match`` CSV contract.
+last 1 Hz fix), or :func:`semdrive.maps.trace_csv.match_csv` for the ``semdrive match`` CSV
+contract.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import IntEnum
-from pathlib import Path
 
 import numpy as np
-import pandas as pd
 from scipy.linalg import solveh_banded
 from scipy.optimize import isotonic_regression
 from scipy.sparse.csgraph import dijkstra
@@ -389,6 +387,20 @@ class RowMatch:
     def __len__(self) -> int:
         return int(self.time_s.size)
 
+    def without_own_fix(self, no_fix: np.ndarray) -> RowMatch:
+        """The same rows, where rows flagged in ``no_fix`` (no usable GPS of their own) are never
+        MATCHED: placed along the route they are INTERPOLATED, else INVALID."""
+        status = self.status.copy()
+        placed = self.chain >= 0
+        status[no_fix & placed] = MatchStatus.INTERPOLATED
+        status[no_fix & ~placed] = MatchStatus.INVALID
+        return replace(self, status=status)
+
+    def status_counts(self) -> dict[str, int]:
+        """Rows per status, by lower-case name (``matched``, ``interpolated``, ...)."""
+        counts = np.bincount(self.status.astype(np.int64), minlength=len(MatchStatus))
+        return {s.name.lower(): int(counts[s]) for s in MatchStatus}
+
 
 def _increasing_mask(t: np.ndarray) -> np.ndarray:
     """Finite times strictly after every earlier finite time."""
@@ -490,9 +502,14 @@ class MapMatcher:
         lat = np.asarray(lat, dtype=np.float64).ravel()
         lon = np.asarray(lon, dtype=np.float64).ravel()
         fix = distinct_fix_rows(lat, lon)
+        if fix.size == 0:
+            raise ValueError(
+                f"no usable GPS fix in {time_s.size} rows (every fix NaN or not a number)"
+            )
         st = None if stationary is None else np.asarray(stationary, dtype=bool).ravel()[fix]
         result = self.match(time_s[fix], lat[fix], lon[fix], st)
-        return result, result.interpolate(time_s)
+        rows = result.interpolate(time_s)
+        return result, rows.without_own_fix(~(np.isfinite(lat) & np.isfinite(lon)))
 
     # ------------------------------------------------------------------ internals
     def _match(
@@ -1151,83 +1168,3 @@ def distinct_fix_rows(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
     change = np.ones(lat.size, dtype=bool)
     change[1:] = (lat[1:] != lat[:-1]) | (lon[1:] != lon[:-1])
     return np.flatnonzero(finite & change)
-
-
-# ---------------------------------------------------------------------- CSV contract
-_LAT_COLUMNS = ("lat", "gpsLatitude")
-_LON_COLUMNS = ("lon", "gpsLongitude")
-
-
-def trace_arrays(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``time`` (s), latitude and longitude of a trace table as float arrays (NaN where bad).
-
-    The table needs ``time`` and ``lat``/``lon`` (or the Drive360 ``gpsLatitude``/
-    ``gpsLongitude``).
-    """
-    lat_col = next((c for c in _LAT_COLUMNS if c in frame.columns), None)
-    lon_col = next((c for c in _LON_COLUMNS if c in frame.columns), None)
-    if "time" not in frame.columns or lat_col is None or lon_col is None:
-        raise ValueError(
-            "a GPS trace needs columns 'time', 'lat', 'lon' (or 'gpsLatitude', 'gpsLongitude'); "
-            f"got {list(frame.columns)}"
-        )
-    return tuple(  # type: ignore[return-value]
-        pd.to_numeric(frame[c], errors="coerce").to_numpy(np.float64)
-        for c in ("time", lat_col, lon_col)
-    )
-
-
-def with_matched_columns(frame: pd.DataFrame, rows: RowMatch) -> pd.DataFrame:
-    """A copy of ``frame`` with ``matched_lat, matched_lon, osm_way_id, match_status`` added
-    (empty, NaN / <NA>, where a row is unmatched)."""
-    out = frame.reset_index(drop=True).copy()
-    have = rows.chain >= 0
-    out["matched_lat"] = np.where(have, rows.matched_lat, np.nan)
-    out["matched_lon"] = np.where(have, rows.matched_lon, np.nan)
-    out["osm_way_id"] = pd.array(np.where(have, rows.osm_way_id, 0), dtype="Int64")
-    out.loc[~have, "osm_way_id"] = pd.NA
-    out["match_status"] = [MatchStatus(s).name.lower() for s in rows.status]
-    return out
-
-
-def match_frame(matcher: MapMatcher, frame: pd.DataFrame) -> pd.DataFrame:
-    """Add the matched columns (:func:`with_matched_columns`) to a trace table.
-
-    Consecutive rows holding the same fix are matched once and every row is interpolated by
-    its own time, so 1 Hz traces and 10 Hz held-fix recordings both work. Other columns are
-    kept.
-    """
-    _, rows = matcher.match_held_fixes(*trace_arrays(frame))
-    return with_matched_columns(frame, rows)
-
-
-def match_csv(
-    map_path: str | os.PathLike[str],
-    gps_path: str | os.PathLike[str],
-    out_path: str | os.PathLike[str],
-    config: MatcherConfig | None = None,
-) -> list[Path]:
-    """The ``semdrive match`` contract: match one CSV, or every ``*.csv`` of a folder.
-
-    The map is loaded and the shortest-path table built once. With a folder, ``out_path`` is a
-    folder (created if needed) receiving one output per input under the same name. Returns the
-    written paths.
-    """
-    gps = Path(gps_path)
-    out = Path(out_path)
-    if gps.is_dir():
-        inputs = sorted(p for p in gps.iterdir() if p.suffix.lower() == ".csv" and p.is_file())
-        if not inputs:
-            raise FileNotFoundError(f"no .csv file in {gps}")
-        out.mkdir(parents=True, exist_ok=True)
-        targets = [out / p.name for p in inputs]
-    elif gps.is_file():
-        inputs, targets = [gps], [out]
-        if out.parent != Path(""):
-            out.parent.mkdir(parents=True, exist_ok=True)
-    else:
-        raise FileNotFoundError(f"GPS trace not found: {gps}")
-    matcher = MapMatcher(RoadMap.from_osm(map_path), config)
-    for src, dst in zip(inputs, targets, strict=True):
-        match_frame(matcher, pd.read_csv(src)).to_csv(dst, index=False)
-    return targets

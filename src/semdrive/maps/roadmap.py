@@ -35,10 +35,11 @@ from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
-import osmium
 import pyproj
 import scipy.sparse as sp
 import shapely
+
+from semdrive.osm import read_osm
 
 if TYPE_CHECKING:
     import networkx as nx
@@ -704,10 +705,7 @@ def _read_osm(path: str, respect_access: bool) -> tuple[list[_WayRun], list[dict
     kinds = set(FEATURE_KINDS)
     runs: list[_WayRun] = []
     feature_rows: list[dict[str, object]] = []
-    processor = (
-        osmium.FileProcessor(path).with_locations().with_filter(osmium.filter.KeyFilter("highway"))
-    )
-    for obj in processor:
+    for obj in read_osm(path, key_filter=("highway",)):
         if obj.is_node():
             kind = obj.tags.get("highway")
             if kind in kinds and obj.location.valid():

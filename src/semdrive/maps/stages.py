@@ -26,10 +26,11 @@ import pandas as pd
 
 from semdrive.io import atomic_dir, write_csv, write_json
 from semdrive.maps.annotate import AnnotateConfig, annotate_recording, to_csv_frame
-from semdrive.maps.matching import MapMatcher, MatcherConfig, with_matched_columns
+from semdrive.maps.matching import MapMatcher, MatcherConfig
 from semdrive.maps.render import RenderConfig
 from semdrive.maps.roadmap import RoadMap
 from semdrive.maps.route import RouteTrack
+from semdrive.maps.trace_csv import with_matched_columns
 from semdrive.recording.reader import list_routes, read_embedded_route, route_info
 from semdrive.recording.schema import ANNOTATED_FILE
 
@@ -103,11 +104,21 @@ def match_recordings(
                     "fixes": fixes,
                     "fixes_per_s": round(fixes / max(match_s, 1e-9)),
                     "rows_matched_share": round(float(have.mean()), 4),
+                    "rows": rows.status_counts(),
                     "chains": len(result.routes),
                 }
             )
             log.info("matched %s: %s", name, routes[-1])
-        summary = {"routes": routes, "fixes": sum(r["fixes"] for r in routes)}
+        rows_by_status = (
+            {status: sum(r["rows"][status] for r in routes) for status in routes[0]["rows"]}
+            if routes
+            else {}
+        )
+        summary = {
+            "routes": routes,
+            "fixes": sum(r["fixes"] for r in routes),
+            "rows": rows_by_status,
+        }
         write_json(summary, tmp / "matching_summary.json")
     return summary
 

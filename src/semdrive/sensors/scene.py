@@ -48,6 +48,7 @@ import numpy as np
 import shapely
 from scipy.spatial import cKDTree
 
+from semdrive.osm import read_osm
 from semdrive.sensors import labels as L
 
 # SUMO vehicle classes that make a lane part of the road surface.
@@ -416,12 +417,9 @@ def _ring_lonlat(ring: Iterable) -> np.ndarray:
 
 def _read_osm(path: Path) -> _Osm:
     """Stream an .osm / .osm.pbf file with pyosmium (areas assembled from ways + relations)."""
-    import osmium
-
     out = _Osm()
-    area_filter = osmium.filter.KeyFilter("building", "landuse", "natural", "leisure", "amenity")
-    fp = osmium.FileProcessor(str(path)).with_locations().with_areas(area_filter)
-    for o in fp:
+    area_keys = ("building", "landuse", "natural", "leisure", "amenity")
+    for o in read_osm(path, area_keys=area_keys):
         tags = o.tags
         if o.is_node():
             for (k, v), kind in _POINT_TAGS.items():

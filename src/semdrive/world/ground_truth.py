@@ -13,11 +13,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import osmium
 from pyproj import Transformer
 from scipy.spatial import cKDTree
 
 from semdrive.maps.roadmap import RoadMap
+from semdrive.osm import read_osm
 
 DISTANCE_CAP_M = 250.0
 # Highway classes whose junctions count as intersections (service roads and
@@ -55,7 +55,7 @@ def read_point_features(osm_path: Path) -> OsmPointFeatures:
     yield_sign: list[tuple[float, float]] = []
     branches: dict[int, int] = {}
     location: dict[int, tuple[float, float]] = {}
-    for obj in osmium.FileProcessor(str(osm_path)).with_locations():
+    for obj in read_osm(osm_path):
         if obj.is_node():
             kind = obj.tags.get("highway")
             if kind == "crossing":

@@ -89,11 +89,13 @@ def osm_to_xml(src: Path, dst: Path) -> Path:
     """Convert any OSM file osmium reads (pbf, o5m, xml) to OSM XML, atomically."""
     import osmium
 
+    from semdrive.osm import read_osm
+
     tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
     tmp.unlink(missing_ok=True)
     try:
         with osmium.SimpleWriter(osmium.io.File(str(tmp), "osm"), overwrite=True) as writer:
-            for obj in osmium.FileProcessor(str(src)):
+            for obj in read_osm(src, locations=False):
                 writer.add(obj)
     except Exception:
         tmp.unlink(missing_ok=True)
