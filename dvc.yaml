@@ -1,4 +1,4 @@
-# The semdrive pipeline (DESIGN.md, "The pipeline"). `dvc repro` runs it on the
+# The semdrive pipeline (docs/DESIGN.md, "The pipeline"). `dvc repro` runs it on the
 # embedded world (params.yaml).
 stages:
   simulate:

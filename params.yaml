@@ -2,7 +2,7 @@
 # Switch the whole pipeline to the tiny world with: dvc exp run -S world=tiny
 world: embedded
 # What the simulate stage reads besides conf/: the world configs for a simulated world, or
-# your own Drive360 copy (tracked by data/drive360_source.dvc, see the README).
+# your own Drive360 copy (data/drive360_source, tracked by data.dvc: docs/drive360_source.md).
 world_input: conf/world
 # Training size (conf/size/) and the experiments that `dvc repro` trains and evaluates.
 size: embedded

@@ -1,4 +1,4 @@
-# `python src/train.py +experiment=<name> [overrides]` trains one model of DESIGN.md's
+# `python src/train.py +experiment=<name> [overrides]` trains one model of docs/DESIGN.md's
 # experiments table. Without +experiment there is no model: the error lists the names.
 defaults:
   - size: embedded

@@ -4,7 +4,7 @@
 # as recordings; image folders are linked, not copied.
 name: drive360
 source: drive360
-source_dir: data/drive360_source   # tracked by data/drive360_source.dvc
+source_dir: data/drive360_source   # tracked by data.dvc (docs/drive360_source.md)
 csvs: [drive360challenge_train.csv, drive360challenge_validation.csv, drive360challenge_test.csv]
 osm_map: city.osm.pbf              # the OSM extract of your city, inside source_dir
 can_shift_rows: 10                 # rows the release's CAN values lead the images by

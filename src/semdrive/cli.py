@@ -1,7 +1,7 @@
 """The ``semdrive`` command: one subcommand per pipeline stage or tool.
 
 Stage subcommands take Hydra overrides (``semdrive simulate world=tiny``);
-the stand-alone map tools take the flags fixed in DESIGN.md.
+the stand-alone map tools take the flags fixed in docs/DESIGN.md.
 """
 
 from __future__ import annotations

@@ -2,8 +2,8 @@
 
 Two entry points:
 
-* :func:`annotate_csv` is the ``semdrive annotate`` contract of DESIGN.md: match a trace CSV (or a
-  folder of them, map loaded once), add the matched columns (as ``semdrive match``), the
+* :func:`annotate_csv` is the ``semdrive annotate`` contract of docs/DESIGN.md: match a trace
+  CSV (or a folder of them, map loaded once), add the matched columns (as ``semdrive match``), the
   ``here*`` columns and, with ``renders_dir``, one HERE-style and one TomTom-like PNG per row
   (``<renders_dir>/here/imgNNNNN.png``, ``.../tomtom/imgNNNNN.png``, NNNNN = row number; with a
   folder of traces, one sub-folder per trace) whose paths, relative to ``renders_dir``, go into

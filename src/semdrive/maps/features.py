@@ -7,7 +7,7 @@ crossings, yield signs, speed-limit changes) are collected once with a few vecto
 the path's edges; every row is then answered with ``searchsorted`` on the event positions, so the
 cost per row is constant (no per-row Python).
 
-Units and conventions (the Drive360 column names of DESIGN.md):
+Units and conventions (the Drive360 column names of docs/DESIGN.md):
 
 * Distances (``hereIntersection``, ``hereSignal``, ``herePedestrian``, ``hereYield``): metres
   along the route from the matched position to the next event at or ahead of it; NaN when the

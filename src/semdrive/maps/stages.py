@@ -2,7 +2,7 @@
 
 ``matching`` reads ``<data>/recordings/<route>/`` (the recording CSV and the
 map named in ``route.json``) and writes ``<data>/matched/``: per route the
-DESIGN.md ``MATCHED.csv`` contract (one row per 10 Hz row) extended with the
+docs/DESIGN.md ``MATCHED.csv`` contract (one row per 10 Hz row) extended with the
 chain and route coordinate of each row, and ``<route>.chains.json`` with the
 edge sequence of every matched chain. ``features`` reads those files and
 writes ``<data>/annotated/<route>/annotated.csv`` (the recording plus the

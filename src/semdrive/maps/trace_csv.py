@@ -1,4 +1,4 @@
-"""The GPS-trace CSV contract of ``semdrive match`` (docs/DESIGN.md, "Map tools").
+"""The GPS-trace CSV contract of ``semdrive match`` (docs/DESIGN.md, "Road map and map matching").
 
 A trace table has ``time`` (s) and ``lat``/``lon`` (or Drive360's ``gpsLatitude``/
 ``gpsLongitude``); the matcher adds ``matched_lat, matched_lon, osm_way_id, match_status``.

@@ -11,7 +11,7 @@ CAMERA_FRONT_LABEL = "cameraFrontLabel"  # embedded only: per-pixel Cityscapes t
 CAN_COLUMNS = ("canSteering", "canSpeed")  # steering-wheel angle (deg, + = left), speed (km/h)
 GPS_COLUMNS = ("gpsLatitude", "gpsLongitude", "gpsPrecision")
 
-# The HERE semantic map columns of Drive360 + HERE (DESIGN.md, "Semantic map features").
+# The HERE semantic map columns of Drive360 + HERE (docs/DESIGN.md, "Semantic map features").
 HERE_COLUMNS = (
     "hereMmLatitude",
     "hereMmLongitude",
