@@ -1,223 +1,287 @@
 # The semdrive pipeline (docs/DESIGN.md, "The pipeline"). `dvc repro` runs it on the
-# embedded world (params.yaml).
+# embedded world; `dvc exp run -S world=tiny` runs the whole of it on the tiny world in
+# minutes (params.yaml). Every command takes only `world=` (and the experiment and seed): the
+# world's config (conf/world/<world>.yaml, its `pipeline` node) sizes every stage, and the
+# paths follow from its name (data/<world>/, checkpoints/<world>/, reports/<world>/). Code
+# deps are whole packages, so a stage cannot miss code it runs.
 stages:
   simulate:
-    cmd: semdrive simulate world=${world} out_dir=data/${world}
+    cmd: semdrive simulate world=${world}
     deps:
-      - conf/simulate.yaml
-      - conf/world/${world}.yaml
-      - src/semdrive/world
-      - src/semdrive/sensors
-      - src/semdrive/recording/writer.py
-      - src/semdrive/recording/schema.py
-      - src/semdrive/maps/roadmap.py
-      - src/semdrive/io.py
-      - ${world_input}
+    - conf/simulate.yaml
+    - conf/world/${world}.yaml
+    - src/semdrive/maps
+    - src/semdrive/osm.py
+    - src/semdrive/recording
+    - src/semdrive/sensors
+    - src/semdrive/world
+    - src/semdrive/io.py
+    - src/semdrive/config.py
+    - src/semdrive/errors.py
+    - src/semdrive/cli.py
+    - ${world_input}
     outs:
-      - data/${world}/maps
-      - data/${world}/world:
-          cache: false
-      - data/${world}/recordings
+    - data/${world}/maps
+    - data/${world}/world:
+        cache: false
+    - data/${world}/recordings
     metrics:
-      - data/${world}/simulate_summary.json:
-          cache: false
+    - data/${world}/simulate_summary.json:
+        cache: false
   matching:
-    cmd: semdrive matching data_dir=data/${world}
+    cmd: semdrive matching world=${world}
     deps:
-      - conf/matching.yaml
-      - src/semdrive/maps
-      - data/${world}/recordings
-      - data/${world}/maps
+    - conf/matching.yaml
+    - src/semdrive/maps
+    - src/semdrive/osm.py
+    - src/semdrive/recording
+    - src/semdrive/io.py
+    - src/semdrive/config.py
+    - src/semdrive/errors.py
+    - src/semdrive/cli.py
+    - data/${world}/recordings
+    - data/${world}/maps
     outs:
-      - data/${world}/matched
+    - data/${world}/matched
   features:
-    cmd: semdrive features data_dir=data/${world}
+    cmd: semdrive features world=${world}
     deps:
-      - conf/features.yaml
-      - src/semdrive/maps
-      - data/${world}/recordings
-      - data/${world}/maps
-      - data/${world}/matched
+    - conf/features.yaml
+    - src/semdrive/maps
+    - src/semdrive/osm.py
+    - src/semdrive/recording
+    - src/semdrive/io.py
+    - src/semdrive/config.py
+    - src/semdrive/errors.py
+    - src/semdrive/cli.py
+    - data/${world}/recordings
+    - data/${world}/maps
+    - data/${world}/matched
     outs:
-      - data/${world}/annotated
+    - data/${world}/annotated
   segmentation:
     cmd: semdrive segmentation world=${world}
     deps:
-      - conf/segmentation.yaml
-      - conf/segmentation_size
-      - src/semdrive/perception/segmentation.py
-      - src/semdrive/perception/train_segmentation.py
-      - data/${world}/recordings
+    - conf/segmentation.yaml
+    - conf/segmentation_size
+    - src/semdrive/perception
+    - src/semdrive/recording
+    - src/semdrive/sensors/labels.py
+    - src/semdrive/io.py
+    - src/semdrive/config.py
+    - src/semdrive/errors.py
+    - src/semdrive/cli.py
+    - data/${world}/recordings
     outs:
-      - data/${world}/segmentation
+    - data/${world}/segmentation
   perception:
-    cmd: semdrive perception data_dir=data/${world}
+    cmd: semdrive perception world=${world}
     deps:
-      - conf/perception.yaml
-      - src/semdrive/perception/cache.py
-      - src/semdrive/perception/segmentation.py
-      - data/${world}/recordings
-      - data/${world}/samples
-      - data/${world}/segmentation/model.pt
+    - conf/perception.yaml
+    - src/semdrive/dataset
+    - src/semdrive/perception
+    - src/semdrive/recording
+    - src/semdrive/sensors/labels.py
+    - src/semdrive/io.py
+    - src/semdrive/config.py
+    - src/semdrive/errors.py
+    - src/semdrive/cli.py
+    - data/${world}/recordings
+    - data/${world}/samples
+    - data/${world}/segmentation/model.pt
     outs:
-      - data/${world}/perception
+    - data/${world}/perception
   shards:
-    cmd: semdrive shards data_dir=data/${world}
+    cmd: semdrive shards world=${world}
     deps:
-      - conf/shards.yaml
-      - conf/subsets
-      - src/semdrive/dataset/encoding.py
-      - src/semdrive/dataset/samples.py
-      - src/semdrive/dataset/shards.py
-      - src/semdrive/recording/reader.py
-      - data/${world}/recordings
-      - data/${world}/annotated
+    - conf/shards.yaml
+    - conf/subsets
+    - conf/world
+    - src/semdrive/dataset
+    - src/semdrive/recording
+    - src/semdrive/io.py
+    - src/semdrive/config.py
+    - src/semdrive/errors.py
+    - src/semdrive/cli.py
+    - data/${world}/recordings
+    - data/${world}/annotated
     outs:
-      - data/${world}/shards
+    - data/${world}/shards
   samples:
-    cmd: semdrive samples data_dir=data/${world}
+    cmd: semdrive samples world=${world}
     deps:
-      - conf/samples.yaml
-      - conf/shards.yaml
-      - conf/subsets
-      - src/semdrive/dataset/encoding.py
-      - src/semdrive/dataset/samples.py
-      - src/semdrive/dataset/shards.py
-      - src/semdrive/dataset/index.py
-      - src/semdrive/recording/reader.py
-      - data/${world}/recordings
-      - data/${world}/annotated
+    - conf/samples.yaml
+    - conf/shards.yaml
+    - conf/subsets
+    - conf/world
+    - src/semdrive/dataset
+    - src/semdrive/recording
+    - src/semdrive/io.py
+    - src/semdrive/config.py
+    - src/semdrive/errors.py
+    - src/semdrive/cli.py
+    - data/${world}/recordings
+    - data/${world}/annotated
     outs:
-      - data/${world}/samples
+    - data/${world}/samples
   train:
     matrix:
       experiment: ${experiments}
       seed: ${seeds}
-    cmd: >-
-      python src/train.py +experiment=${item.experiment} size=${size} data_dir=data/${world}
-      seed=${item.seed} checkpoint_dir=checkpoints/${world}/${item.experiment}/seed${item.seed}
+    cmd: python src/train.py +experiment=${item.experiment} world=${world} seed=${item.seed}
     deps:
-      - src/train.py
-      - conf/train.yaml
-      - conf/experiment/${item.experiment}.yaml
-      - conf/model
-      - conf/size/${size}.yaml
-      - src/semdrive/models
-      - src/semdrive/training
-      - src/semdrive/dataset/datamodule.py
-      - src/semdrive/dataset/index.py
-      - src/semdrive/perception/segmentation.py
-      - src/semdrive/perception/cache.py
-      - data/${world}/shards
-      - data/${world}/samples
-      - data/${world}/segmentation
-      - data/${world}/perception
+    - conf/train.yaml
+    - conf/experiment/${item.experiment}.yaml
+    - conf/model
+    - conf/world
+    - conf/size
+    - src/semdrive/dataset
+    - src/semdrive/models
+    - src/semdrive/perception
+    - src/semdrive/sensors/labels.py
+    - src/semdrive/training
+    - src/train.py
+    - src/semdrive/io.py
+    - src/semdrive/config.py
+    - src/semdrive/errors.py
+    - src/semdrive/cli.py
+    - data/${world}/shards
+    - data/${world}/samples
+    - data/${world}/segmentation
+    - data/${world}/perception
     outs:
-      - checkpoints/${world}/${item.experiment}/seed${item.seed}
+    - checkpoints/${world}/${item.experiment}/seed${item.seed}
   clusters:
-    cmd: semdrive clusters data_dir=data/${world}
+    cmd: semdrive clusters world=${world}
     deps:
-      - conf/clusters.yaml
-      - src/semdrive/evaluation/drivelets.py
-      - src/semdrive/evaluation/run.py
-      - src/semdrive/dataset/datamodule.py
-      - src/semdrive/dataset/index.py
-      - data/${world}/shards
-      - data/${world}/samples
+    - conf/clusters.yaml
+    - conf/world
+    - src/semdrive/dataset
+    - src/semdrive/evaluation
+    - src/semdrive/models
+    - src/semdrive/perception
+    - src/semdrive/sensors/labels.py
+    - src/semdrive/training
+    - src/semdrive/io.py
+    - src/semdrive/config.py
+    - src/semdrive/errors.py
+    - src/semdrive/cli.py
+    - data/${world}/shards
+    - data/${world}/samples
     outs:
-      - data/${world}/evaluation/drivelet_clusters.json
+    - data/${world}/evaluation/drivelet_clusters.json
   evaluate:
     matrix:
       experiment: ${experiments}
       seed: ${seeds}
-    cmd: >-
-      python src/evaluate.py +experiment=${item.experiment} size=${size} data_dir=data/${world}
-      seed=${item.seed} checkpoint_dir=checkpoints/${world}/${item.experiment}/seed${item.seed}
-      evaluation.out_dir=data/${world}/evaluation/${item.experiment}/seed${item.seed}
+    cmd: python src/evaluate.py +experiment=${item.experiment} world=${world} seed=${item.seed}
     deps:
-      - src/evaluate.py
-      - conf/evaluate.yaml
-      - src/semdrive/evaluation/predict.py
-      - src/semdrive/evaluation/metrics.py
-      - src/semdrive/evaluation/drivelets.py
-      - src/semdrive/evaluation/run.py
-      - data/${world}/shards
-      - data/${world}/samples
-      - data/${world}/evaluation/drivelet_clusters.json
-      - checkpoints/${world}/${item.experiment}/seed${item.seed}
+    - conf/train.yaml
+    - conf/evaluate.yaml
+    - conf/world
+    - conf/size
+    - src/evaluate.py
+    - src/semdrive/dataset
+    - src/semdrive/evaluation
+    - src/semdrive/models
+    - src/semdrive/perception
+    - src/semdrive/sensors/labels.py
+    - src/semdrive/training
+    - src/semdrive/io.py
+    - src/semdrive/config.py
+    - src/semdrive/errors.py
+    - src/semdrive/cli.py
+    - data/${world}/shards
+    - data/${world}/samples
+    - data/${world}/evaluation/drivelet_clusters.json
+    - checkpoints/${world}/${item.experiment}/seed${item.seed}
     outs:
-      - data/${world}/evaluation/${item.experiment}/seed${item.seed}/predictions.parquet
-      - data/${world}/evaluation/${item.experiment}/seed${item.seed}/evaluation.json:
-          cache: false
+    - data/${world}/evaluation/${item.experiment}/seed${item.seed}/predictions.parquet
+    - data/${world}/evaluation/${item.experiment}/seed${item.seed}/evaluation.json:
+        cache: false
     metrics:
-      - data/${world}/evaluation/${item.experiment}/seed${item.seed}/metrics.json:
-          cache: false
+    - data/${world}/evaluation/${item.experiment}/seed${item.seed}/metrics.json:
+        cache: false
   baseline:
-    foreach:                       # the row's name: with the CAN speed at t
+    foreach:
       gbm_semantic: false
       gbm_semantic_can: true
     do:
-      cmd: >-
-        semdrive baseline data_dir=data/${world} training_size=${size} name=${key}
-        can_speed=${item}
+      cmd: semdrive baseline world=${world} name=${key} can_speed=${item}
       deps:
-        - conf/baseline.yaml
-        - src/semdrive/evaluation/baseline.py
-        - src/semdrive/evaluation/predict.py
-        - src/semdrive/evaluation/metrics.py
-        - src/semdrive/evaluation/drivelets.py
-        - src/semdrive/dataset/datamodule.py
-        - src/semdrive/dataset/index.py
-        - data/${world}/shards
-        - data/${world}/samples
-        - data/${world}/evaluation/drivelet_clusters.json
-      outs:
-        - data/${world}/evaluation/${key}/predictions.parquet
-        - data/${world}/evaluation/${key}/evaluation.json:
-            cache: false
-      metrics:
-        - data/${world}/evaluation/${key}/metrics.json:
-            cache: false
-  ablation:
-    cmd: semdrive ablation data_dir=data/${world} training_size=${size}
-    deps:
-      - conf/ablation.yaml
-      - conf/evaluate.yaml
-      - conf/train.yaml
-      - conf/experiment/semantic_only.yaml
-      - src/semdrive/evaluation/ablation.py
-      - src/semdrive/evaluation/predict.py
-      - src/semdrive/evaluation/metrics.py
-      - src/semdrive/evaluation/drivelets.py
-      - src/semdrive/evaluation/run.py
+      - conf/baseline.yaml
+      - conf/world
+      - src/semdrive/dataset
+      - src/semdrive/evaluation
       - src/semdrive/models
+      - src/semdrive/perception
+      - src/semdrive/sensors/labels.py
       - src/semdrive/training
-      - src/semdrive/dataset/datamodule.py
-      - src/semdrive/dataset/index.py
+      - src/semdrive/io.py
+      - src/semdrive/config.py
+      - src/semdrive/errors.py
+      - src/semdrive/cli.py
       - data/${world}/shards
       - data/${world}/samples
       - data/${world}/evaluation/drivelet_clusters.json
-    outs:
-      - data/${world}/ablation
-  report:
-    cmd: >-
-        semdrive report data_dir=data/${world} training_size=${size} out_dir=reports/${world}
-        chapter=${report_chapter}
+      outs:
+      - data/${world}/evaluation/${key}/predictions.parquet
+      - data/${world}/evaluation/${key}/evaluation.json:
+          cache: false
+      metrics:
+      - data/${world}/evaluation/${key}/metrics.json:
+          cache: false
+  ablation:
+    cmd: semdrive ablation world=${world}
     deps:
-      - conf/report.yaml
-      - src/semdrive/evaluation/report.py
-      - data/${world}/evaluation
-      - data/${world}/ablation
+    - conf/ablation.yaml
+    - conf/evaluate.yaml
+    - conf/train.yaml
+    - conf/experiment/semantic_only.yaml
+    - conf/world
+    - conf/size
+    - src/semdrive/dataset
+    - src/semdrive/evaluation
+    - src/semdrive/models
+    - src/semdrive/perception
+    - src/semdrive/sensors/labels.py
+    - src/semdrive/training
+    - src/semdrive/io.py
+    - src/semdrive/config.py
+    - src/semdrive/errors.py
+    - src/semdrive/cli.py
+    - data/${world}/shards
+    - data/${world}/samples
+    - data/${world}/evaluation/drivelet_clusters.json
     outs:
-      - reports/${world}/results.csv:
-          cache: false
-      - reports/${world}/results.md:
-          cache: false
-      - reports/${world}/tolerance_bands.png:
-          cache: false
-      - reports/${world}/test_chapter.png:
-          cache: false
-      - reports/${world}/attention_traffic_light.png:
-          cache: false
-      - reports/${world}/learning_curves.png:
-          cache: false
+    - data/${world}/ablation
+  report:
+    cmd: semdrive report world=${world} chapter=${report_chapter}
+    deps:
+    - conf/report.yaml
+    - conf/world
+    - src/semdrive/dataset
+    - src/semdrive/evaluation
+    - src/semdrive/models
+    - src/semdrive/perception
+    - src/semdrive/sensors/labels.py
+    - src/semdrive/training
+    - src/semdrive/io.py
+    - src/semdrive/config.py
+    - src/semdrive/errors.py
+    - src/semdrive/cli.py
+    - data/${world}/evaluation
+    - data/${world}/ablation
+    outs:
+    - reports/${world}/results.csv:
+        cache: false
+    - reports/${world}/results.md:
+        cache: false
+    - reports/${world}/tolerance_bands.png:
+        cache: false
+    - reports/${world}/test_chapter.png:
+        cache: false
+    - reports/${world}/attention_traffic_light.png:
+        cache: false
+    - reports/${world}/learning_curves.png:
+        cache: false

@@ -1,11 +1,11 @@
-# Pipeline-level choices; each stage's details live in conf/ (Hydra).
-# Switch the whole pipeline to the tiny world with: dvc exp run -S world=tiny
+# Pipeline-level choices; each stage's details live in conf/ (Hydra), its sizes in the
+# world's `pipeline` node (conf/world/<world>.yaml) and training size (conf/size/<world>.yaml).
+# The whole pipeline on the tiny world, in minutes: dvc exp run -S world=tiny -S 'seeds=[0]'
 world: embedded
 # What the simulate stage reads besides conf/: the world configs for a simulated world, or
 # your own Drive360 copy (data/drive360_source, tracked by data.dvc: docs/drive360_source.md).
 world_input: conf/world
-# Training size (conf/size/) and the experiments that `dvc repro` trains and evaluates.
-size: embedded
+# The experiments that `dvc repro` trains and evaluates.
 experiments: [camera, render, maps_only, semantic, segmask, attention, humanlike, full,
   xu2017, hecker2018]
 # Seeds every experiment trains (and is evaluated) with; Table II reports the mean and the std

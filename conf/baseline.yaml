@@ -1,16 +1,20 @@
 # `semdrive baseline [overrides]`: Table II's non-neural reference row, gradient boosting
 # (scikit-learn) on the K steps of the semantic map vector n_t; fitted on the training
 # split, scored on the test split like the networks (semdrive.evaluation.baseline).
-data_dir: data/embedded
+defaults:
+  - world: embedded      # conf/world/: the world whose files this stage reads
+  - _self_
+
+data_dir: data/${world.name}
 shards_dir: ${data_dir}/shards
 samples_dir: ${data_dir}/samples   # the same samples as arrays, where they serve the frame step
 name: gbm_semantic                 # the experiment name of its MLflow run and report row
 can_speed: false                   # true (gbm_semantic_can): + the CAN speed at t, an upper
                                    # reference that sees what a camera infers from motion
-training_size: embedded            # the size tag the report selects runs by
-train_every_n_frames: 2            # neighbouring frames are near-duplicates
+training_size: ${world.name}             # the size tag the report selects runs by
+train_every_n_frames: ${world.pipeline.every_n_frames.train}           # neighbouring frames are near-duplicates
 max_train_samples: null            # null = all of them
-test_every_n_frames: 10            # as the evaluate stage: one sample per second
+test_every_n_frames: ${world.pipeline.every_n_frames.test}           # as the evaluate stage: one sample per second
 out_dir: ${data_dir}/evaluation/${name}
 gbm:                               # HistGradientBoostingRegressor, one per (horizon, signal)
   max_iter: 300

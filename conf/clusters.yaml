@@ -1,10 +1,14 @@
 # `semdrive clusters [overrides]`: k-means clusters of the human drivelets for H, fitted
 # once on the evaluation split so that every model is scored against the same clusters.
-data_dir: data/embedded
+defaults:
+  - world: embedded      # conf/world/: the world whose files this stage reads
+  - _self_
+
+data_dir: data/${world.name}
 shards_dir: ${data_dir}/shards
 samples_dir: ${data_dir}/samples   # the same samples as arrays, where they serve the frame step
 split: test
-every_n_frames: 10          # windows start every second (as conf/evaluate.yaml samples)
-n_clusters: 50
+every_n_frames: ${world.pipeline.every_n_frames.test}          # windows start every second (as conf/evaluate.yaml samples)
+n_clusters: ${world.pipeline.n_clusters}
 seed: 0
 out_file: ${data_dir}/evaluation/drivelet_clusters.json

@@ -4,11 +4,8 @@ defaults:
   - train
   - _self_
 
-data:
-  test_every_n_frames: 10     # one sample per second: the H windows' 1 s step
-
 evaluation:
-  out_dir: ${data_dir}/evaluation/${experiment.name}
+  out_dir: ${data_dir}/evaluation/${experiment.name}/seed${seed}
   clusters: ${data_dir}/evaluation/drivelet_clusters.json   # `semdrive clusters`
   subsets: [S, A, B, C]       # conf/subsets/paper.yaml, as the shards recorded them
   tolerance_radius_m: 80      # tolerance bands: within 80 m of a crosswalk / light / yield

@@ -1,5 +1,9 @@
 # `semdrive matching [overrides]`: HMM map matching of every recorded route.
-data_dir: data/embedded       # reads <data_dir>/recordings, writes <data_dir>/matched
+defaults:
+  - world: embedded      # conf/world/: the world whose files this stage reads
+  - _self_
+
+data_dir: data/${world.name}  # reads <data_dir>/recordings, writes <data_dir>/matched
 matcher:                      # semdrive.maps.matching.MatcherConfig
   sigma_z_m: 4.07
   beta_m: 3.0

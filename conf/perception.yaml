@@ -2,7 +2,11 @@
 # (semdrive.perception.cache): the segmentation network's pooled backbone features, its 19
 # confidence masks and the optical flow from the previous frame, per route. The cached
 # camera models (conf/model/camera/cached_lstm.yaml) read these instead of the JPEGs.
-data_dir: data/embedded
+defaults:
+  - world: embedded      # conf/world/: the world whose files this stage reads
+  - _self_
+
+data_dir: data/${world.name}
 recordings: ${data_dir}/recordings
 segmentation_checkpoint: ${data_dir}/segmentation/model.pt
 out_dir: ${data_dir}/perception

@@ -7,5 +7,5 @@ defaults:
   - _self_
 
 index:
-  every_n_frames: {train: 2, val: 10, test: 10}   # data.<split>_every_n_frames must be multiples
-  render_size: 64                                  # = size.map_size of the trained models
+  every_n_frames: ${world.pipeline.every_n_frames}   # data.<split>_every_n_frames: multiples
+  render_size: ${world.pipeline.render_size}         # = size.map_size of the trained models

@@ -1,11 +1,12 @@
 # `python src/train.py +experiment=<name> [overrides]` trains one model of docs/DESIGN.md's
 # experiments table. Without +experiment there is no model: the error lists the names.
 defaults:
-  - size: embedded
+  - world: embedded           # conf/world/: whose data it reads; its `pipeline` sizes
+  - size: ${world}            # conf/size/: the world's own training size (or size=paper)
   - override hydra/job_logging: stdout   # no train.log file in the working directory
   - _self_
 
-data_dir: data/embedded
+data_dir: data/${world.name}
 data:
   shards_dir: ${data_dir}/shards
   samples_dir: ${data_dir}/samples         # `semdrive samples`: the same samples as arrays (fast)
@@ -14,9 +15,9 @@ data:
   shuffle_buffer: 1000
   # Samples ending on every n-th frame (the perception cache holds every 2nd: conf/perception.yaml);
   # the validation reads one per second, all of the split's routes, each epoch.
-  train_every_n_frames: 2
-  val_every_n_frames: 10
-  test_every_n_frames: 10     # the evaluation's (conf/evaluate.yaml)
+  train_every_n_frames: ${world.pipeline.every_n_frames.train}
+  val_every_n_frames: ${world.pipeline.every_n_frames.val}
+  test_every_n_frames: ${world.pipeline.every_n_frames.test}   # the evaluation's
   drop_feature_groups: []     # feature-group ablation: groups 1-6 of Table I read as zeros
 segmentation_checkpoint: ${data_dir}/segmentation/model.pt   # for segmask/attention/full
 
@@ -38,7 +39,7 @@ mlflow:
   run_name: null              # default: the experiment's name
   tags: {}                    # extra run tags, e.g. the ablation's dropped group
 
-checkpoint_dir: checkpoints/${experiment.name}
+checkpoint_dir: checkpoints/${world.name}/${experiment.name}/seed${seed}
 ckpt_path: null               # last = resume from checkpoint_dir/last.ckpt (a killed run)
 seed: 0
 fast_dev_run: false

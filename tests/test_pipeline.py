@@ -31,32 +31,16 @@ def tiny_shards(tiny_world: Path) -> Path:
         tiny_world / "annotated",
         free_flow_by_map=free_flow,
     )
-    cfg = load_config(
-        "shards",
-        [
-            f"data_dir={tiny_world}",
-            "history=2",
-            "splits.val=[helsinki_00:1]",
-            "splits.test=[countryside_00:1]",
-        ],
-    )
-    shards_stage(to_dict(cfg))
-    overrides = [
-        f"data_dir={tiny_world}", "history=2", "splits.val=[helsinki_00:1]",
-        "splits.test=[countryside_00:1]", "index.every_n_frames={train: 2, val: 2, test: 2}",
-        "index.render_size=48",  # conf/size/tiny.yaml's map_size
-    ]  # fmt: skip
-    samples_stage(to_dict(load_config("samples", overrides)))
+    # world=tiny sizes every stage (conf/world/tiny.yaml: pipeline); data_dir is the test's
+    tiny = ["world=tiny", f"data_dir={tiny_world}"]
+    shards_stage(to_dict(load_config("shards", tiny)))
+    samples_stage(to_dict(load_config("samples", tiny)))
     # The perception cache of the cached camera models, from a segmentation network with
     # random weights (plumbing; tests/test_segmentation.py trains real ones).
     torch.manual_seed(0)
     checkpoint = save_checkpoint(SegmentationNet(), tiny_world / "segmentation" / "model.pt")
     perception_stage(
-        to_dict(
-            load_config(
-                "perception", [f"data_dir={tiny_world}", f"segmentation_checkpoint={checkpoint}"]
-            )
-        )
+        to_dict(load_config("perception", [*tiny, f"segmentation_checkpoint={checkpoint}"]))
     )
     return tiny_world
 
@@ -84,7 +68,7 @@ def _train_cfg(data_dir: Path, tmp_path: Path, experiment: str, *overrides: str)
             "train",
             [
                 f"+experiment={experiment}",
-                "size=tiny",
+                "world=tiny",
                 f"data_dir={data_dir}",
                 "data.num_workers=0",
                 f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
@@ -122,7 +106,7 @@ def test_unknown_or_missing_experiment_lists_the_valid_names(tiny_shards: Path, 
     with pytest.raises(Exception, match="camera"):
         _train_cfg(tiny_shards, tmp_path, "no_such_model")
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose("train", [f"data_dir={tiny_shards}", "size=tiny"])
+        cfg = compose("train", [f"data_dir={tiny_shards}", "world=tiny"])
     with pytest.raises(ValueError, match="attention"):
         prepare(cfg)
 
@@ -153,7 +137,7 @@ def evaluated(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> di
     info = fit_clusters(
         load_config(
             "clusters",
-            [f"data_dir={tiny_shards}", "every_n_frames=2", "n_clusters=4", f"out_file={clusters}"],
+            ["world=tiny", f"data_dir={tiny_shards}", f"out_file={clusters}"],
         )
     )
     metrics = {}
@@ -162,9 +146,9 @@ def evaluated(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> di
         cfg = _train_cfg(tiny_shards, tmp, experiment)  # the same overrides, evaluate.yaml
         overrides = [
             *[f"{k}={v}" for k, v in {
-                "+experiment": experiment, "size": "tiny", "data_dir": tiny_shards,
+                "+experiment": experiment, "world": "tiny", "data_dir": tiny_shards,
                 "data.num_workers": 0, "mlflow.tracking_uri": cfg.mlflow.tracking_uri,
-                "checkpoint_dir": tmp / experiment, "data.test_every_n_frames": 2,
+                "checkpoint_dir": tmp / experiment,
                 "evaluation.clusters": clusters, "evaluation.out_dir": tmp / "eval" / experiment,
             }.items()]
         ]  # fmt: skip
@@ -176,15 +160,14 @@ def evaluated(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> di
             load_config(
                 "baseline",
                 [
+                    "world=tiny",
                     f"data_dir={tiny_shards}",
-                    "training_size=tiny",
                     f"name={name}",
                     f"can_speed={can_speed}",
                     f"out_dir={tmp / 'eval' / name}",
                     f"evaluation.clusters={clusters}",
                     f"mlflow.tracking_uri={cfg.mlflow.tracking_uri}",
                     "train_every_n_frames=1",
-                    "test_every_n_frames=2",
                     "gbm.max_iter=20",
                     "gbm.early_stopping=false",
                 ],
@@ -240,8 +223,8 @@ def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated:
         load_config(
             "report",
             [
+                "world=tiny",
                 f"data_dir={tiny_shards}",
-                "training_size=tiny",
                 f"out_dir={out}",
                 f"evaluation_dir={evaluated['dir'] / 'eval'}",
                 f"clusters={evaluated['dir'] / 'clusters.json'}",
@@ -271,7 +254,7 @@ def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated:
     # the attention model's traffic-light weight near and away from lights, per seed
     assert re.search(r"## Attention near traffic lights[\s\S]*\| attention \| (nan|-?\d)", markdown)
     # learning curves: loss per epoch against the sequences seen (tiny: 1 epoch x 4 x 2)
-    runs = latest_runs(evaluated["tracking_uri"], "semdrive", ["camera"], str(tiny_shards), "tiny")
+    runs = latest_runs(evaluated["tracking_uri"], "semdrive", ["camera"], "tiny", "tiny")
     curves = learning_curves(evaluated["tracking_uri"], runs)["camera"][0]  # its one seed
     assert curves["train"][0].tolist() == [8.0] and curves["val"][0].tolist() == [8.0]
     assert all(v > 0 for split in ("train", "val") for v in curves[split][1])
@@ -285,16 +268,13 @@ def test_ablation_ranks_the_six_feature_groups(tiny_shards: Path, evaluated: dic
     from semdrive.evaluation.ablation import run_ablation
 
     out = evaluated["dir"] / "ablation"
-    cfg = load_config(
-        "ablation", [f"data_dir={tiny_shards}", "training_size=tiny", f"out_dir={out}"]
-    )
+    cfg = load_config("ablation", ["world=tiny", f"data_dir={tiny_shards}", f"out_dir={out}"])
     cfg.overrides = [
         "data.num_workers=0",
         "trainer.limit_val_batches=1",
         f"mlflow.tracking_uri={evaluated['tracking_uri']}",
     ]
     cfg.evaluate_overrides = [
-        "data.test_every_n_frames=2",
         f"evaluation.clusters={evaluated['dir']}/clusters.json",
     ]
     summary = run_ablation(cfg)

@@ -10,3 +10,14 @@ osm_map: city.osm.pbf              # the OSM extract of your city, inside source
 can_shift_rows: 10                 # rows the release's CAN values lead the images by
 speed_unit: kmh                    # unit of canSpeed in the CSVs: kmh | mps
 image_check: exists                # none | exists | decode
+
+# What every later stage reads (see conf/world/embedded.yaml). The test and validation
+# splits must name routes (or "route:chapter") of your copy; the sizes are the paper's
+# (conf/size/drive360.yaml = conf/size/paper.yaml: a GPU).
+pipeline:
+  history: 10
+  splits: {val: [], test: []}
+  every_n_frames: {train: 1, val: 10, test: 10}
+  render_size: 224
+  n_clusters: 50
+  ablation_overrides: []

@@ -1,4 +1,5 @@
 # The default embedded world: >= 2 h of driving over 8 routes on both map sources.
+# `name` is the folder of the world's files under data/, checkpoints/ and reports/.
 name: embedded
 seed: 0
 
@@ -88,3 +89,16 @@ sensors:
     drift_tau_s: 120.0
     outlier_rate: 0.01           # share of fixes that are urban outliers
     outlier_m: 25.0
+
+# What every later stage of this world reads (the stage configs interpolate it), so that
+# `world=<name>` alone sets the whole pipeline: `dvc exp run -S world=tiny`.
+pipeline:
+  history: 4                   # K observations per sample (= conf/size/<world>.yaml history)
+  splits:                      # routes ("name") or chapters ("name:chapter"); the rest trains
+    val: [helsinki_02, countryside_02]
+    test: [helsinki_03, countryside_03]
+  every_n_frames: {train: 2, val: 10, test: 10}   # frames the sample index (and training) read
+  render_size: 64              # renders in the sample index (= conf/size/<world>.yaml map_size)
+  n_clusters: 50               # H's k-means clusters of human drivelets
+  ablation_overrides:          # training (and evaluation) of every ablation run; the small
+    - size.train_batches_per_epoch=300    # model affords longer epochs (9,600 sequences)

@@ -26,11 +26,12 @@ def conf_dir() -> Path:
     return path
 
 
-def load_config(name: str, overrides: Sequence[str] = ()) -> DictConfig:
-    """Compose ``conf/<name>.yaml`` with command-line style overrides."""
+def load_config(name: str, overrides: Sequence[str] = (), *, resolve: bool = True) -> DictConfig:
+    """Compose ``conf/<name>.yaml`` with command-line style overrides (and resolve it)."""
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         cfg = compose(config_name=name, overrides=list(overrides))
-    OmegaConf.resolve(cfg)
+    if resolve:
+        OmegaConf.resolve(cfg)
     return cfg
 
 

@@ -75,7 +75,7 @@ def hydra_entry(config_name: str, task: Callable[[DictConfig], object]) -> Calla
         if not any(a.startswith("-") or a.startswith(("hydra.", "hydra/")) for a in args):
             logging.basicConfig(level=logging.INFO, format="%(name)s %(levelname)s: %(message)s")
             with reported_as_one_line():
-                load_config(config_name, args)
+                load_config(config_name, args, resolve=False)
         _main()
 
     return main

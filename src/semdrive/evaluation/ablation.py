@@ -42,6 +42,7 @@ def _run(
     run_dir = Path(cfg.out_dir) / name
     common = [
         f"+experiment={cfg.experiment}",
+        f"world={cfg.world.name}",
         f"size={cfg.training_size}",
         f"data_dir={cfg.data_dir}",
         f"checkpoint_dir={run_dir}/checkpoint",

@@ -122,6 +122,7 @@ def run_baseline(cfg: DictConfig) -> dict[str, dict[str, float]]:
         "experiment": str(cfg.name),
         "paper_model_id": "-",
         "size": str(cfg.training_size),
+        "world": str(cfg.world.name),
         "data_dir": str(cfg.data_dir),
         "seed": str(gbm.get("random_state", 0)),
         "model_parts": json.dumps(MODEL_PARTS, ensure_ascii=False),

@@ -63,17 +63,17 @@ def model_parts(name: str, size: str) -> dict[str, str]:
 
 
 def latest_runs(
-    tracking_uri: str, experiment_name: str, experiments: Sequence[str], data_dir: str, size: str
+    tracking_uri: str, experiment_name: str, experiments: Sequence[str], world: str, size: str
 ) -> dict[str, Any]:
-    """The newest evaluated MLflow run per experiment name and seed (``tags.seed``): a list
-    per experiment, one run per seed, empty where there is none."""
+    """The newest evaluated MLflow run of a world and training size per experiment name and
+    seed (``tags.seed``): a list per experiment, one run per seed, empty where there is none."""
     client = MlflowClient(tracking_uri=tracking_uri)
     mlflow_experiment = client.get_experiment_by_name(experiment_name)
     if mlflow_experiment is None:
         raise ValueError(f"no MLflow experiment {experiment_name!r} at {tracking_uri}: train first")
     runs = client.search_runs(
         [mlflow_experiment.experiment_id],
-        filter_string=f"tags.size = '{size}' and tags.data_dir = '{data_dir}'",
+        filter_string=f"tags.size = '{size}' and tags.world = '{world}'",
         order_by=["attributes.start_time DESC"],
         max_results=5000,
     )
@@ -477,7 +477,7 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
     experiments = list(cfg.experiments)
     runs = latest_runs(
         cfg.mlflow.tracking_uri, cfg.mlflow.experiment_name, experiments,
-        str(cfg.data_dir), str(cfg.training_size),
+        str(cfg.world.name), str(cfg.training_size),
     )  # fmt: skip
     table = results_table(runs, str(cfg.training_size))
     if table.empty:
@@ -491,7 +491,7 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
     if tables and clusters_file.is_file():
         baseline = constant_baseline_row(next(iter(tables.values())), clusters_file)
         table = pd.concat([table, pd.DataFrame([baseline])], ignore_index=True)
-    title = f"Results on {cfg.data_dir} (size {cfg.training_size}), test split"
+    title = f"Results on the {cfg.world.name} world (size {cfg.training_size}), test split"
     write_csv(table, out_dir / "results.csv")
     markdown = _markdown(table, counts, title)
     verdicts = claim_verdicts(table)

@@ -41,7 +41,12 @@ def _flat_params(cfg: DictConfig) -> dict[str, Any]:
             flat[prefix[:-1]] = str(node)[:6000]
 
     walk(OmegaConf.to_container(cfg, resolve=True), "")
-    return flat
+    # of the world, what training reads: its name and pipeline sizes (not the simulation's)
+    return {
+        k: v
+        for k, v in flat.items()
+        if not k.startswith("world.") or k == "world.name" or k.startswith("world.pipeline.")
+    }
 
 
 def datamodule_for(cfg: DictConfig) -> ShardDataModule:
@@ -153,6 +158,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
             "experiment": cfg.experiment.name,
             "paper_model_id": str(cfg.experiment.paper_model_id),
             "size": str(cfg.size.name),
+            "world": str(cfg.world.name),
             "data_dir": str(cfg.data_dir),
             "seed": str(cfg.seed),  # the report's mean ± std runs over seeds
             **{str(k): str(v) for k, v in (cfg.mlflow.get("tags") or {}).items()},
