@@ -28,8 +28,8 @@ import torch
 from lightning.pytorch import Callback, LightningModule, Trainer, seed_everything
 from torch.utils.data import DataLoader
 
+from semdrive.experiment import available_experiments, build_lightning_module, compose_experiment
 from semdrive.models.batch import random_batch
-from semdrive.training import available_experiments, build_lightning_module, compose_experiment
 
 
 class StepTimer(Callback):

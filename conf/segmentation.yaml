@@ -39,6 +39,7 @@ train:
   colour_jitter: 0.2        # brightness, contrast, saturation: factors in [1 - j, 1 + j]
   bn_momentum: 0.1          # BatchNorm momentum (torchvision's MobileNetV3 default 0.01 is too slow)
   precise_bn_batches: 20    # after training, re-estimate BatchNorm statistics over this many batches
+  progress_bar: true        # Lightning's bar over the epochs' batches
   validate: true            # per-epoch mean IoU on the validation routes (logged only)
   accelerator: cpu
   precision: 32-true

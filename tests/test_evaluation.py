@@ -147,11 +147,16 @@ def test_table_two_reports_the_mean_and_spread_over_seeds() -> None:
     from semdrive.evaluation.report import _markdown, results_table
 
     seeds = [
-        _run(f"r{s}", {"test/S/A_delta_deg2": v, "test/S/H_percent": 40.0}, seed=str(s))
+        _run(
+            f"r{s}",
+            {"test/S/A_delta_deg2": v, "test/S/H_percent": 40.0},
+            seed=str(s),
+            model_parts='{"camera": true, "render": "here", "human_like": false}',
+        )
         for s, v in enumerate([10.0, 12.0, 14.0])
     ]
-    single = [_run("g", {"test/S/A_delta_deg2": 9.0}, model_parts='{"SemMap": "✓"}')]
-    table = results_table({"camera": seeds, "gbm_semantic": single, "render": []}, "tiny")
+    single = [_run("g", {"test/S/A_delta_deg2": 9.0}, model_parts='{"semantic_map": true}')]
+    table = results_table({"camera": seeds, "gbm_semantic": single, "render": []})
     rows = table.set_index("Model")
     assert list(rows.index) == ["camera", "gbm_semantic"]  # no runs: left out
     assert rows.at["camera", "S A_δ ↓"] == pytest.approx(12.0)
@@ -159,6 +164,8 @@ def test_table_two_reports_the_mean_and_spread_over_seeds() -> None:
     assert rows.at["camera", "Seeds"] == 3 and rows.at["camera", "MLflow run"] == "r0 r1 r2"
     assert pd.isna(rows.at["gbm_semantic", "S A_δ ↓ ±"])  # one seed: no spread
     assert rows.at["gbm_semantic", "SemMap"] == "✓" and rows.at["gbm_semantic", "Camera"] == ""
+    assert rows.at["camera", "Camera"] == "✓" and rows.at["camera", "Render"] == "H"
+    assert rows.at["camera", "Hu-like"] == "" and rows.at["camera", "SemMap"] == ""
     markdown = _markdown(table, {"S": 10}, "t")
     assert "| 12 ± 2 " in markdown and "| 9 " in markdown
 

@@ -13,6 +13,14 @@ from lightning.pytorch import LightningModule, Trainer
 from lightning.pytorch.callbacks import EarlyStopping
 from torch.utils.data import DataLoader
 
+from semdrive.contracts import feature_dim
+from semdrive.experiment import (
+    available_experiments,
+    build_driving_model,
+    build_lightning_module,
+    check_experiment,
+    compose_experiment,
+)
 from semdrive.models import (
     DriveletDiscriminator,
     FrontCamera,
@@ -29,11 +37,6 @@ from semdrive.training import (
     EncoderPretrainModule,
     HumanLikeModule,
     ImitationModule,
-    available_experiments,
-    build_driving_model,
-    build_lightning_module,
-    check_experiment,
-    compose_experiment,
     make_deterministic,
 )
 from semdrive.training.schedule import WarmupCosine
@@ -58,7 +61,7 @@ PAPER_EXPERIMENTS = {
 EXPERIMENTS = {**PAPER_EXPERIMENTS, "semantic_only": "-"}  # + the ablation's model
 ATTENDING = {"attention", "full"}
 HUMAN_LIKE = {"humanlike", "full"}
-B, K, FEATURES = 2, 2, 37  # tiny size: 64x36 camera, 48x48 renders (conf/size/tiny.yaml)
+B, K, FEATURES = 2, 2, feature_dim()  # tiny size: 64x36 camera, 48x48 renders (conf/size/tiny.yaml)
 
 
 def tiny_batch(seed: int = 0, batch_size: int = B, feature_dim: int = FEATURES) -> DrivingBatch:

@@ -15,10 +15,10 @@ from hydra import compose, initialize_config_dir
 from semdrive.config import conf_dir, load_config, to_dict
 from semdrive.dataset.index import samples_stage
 from semdrive.dataset.shards import shards_stage
+from semdrive.experiment import RUN_ID_FILE
 from semdrive.maps.stages import annotate_recordings, match_recordings
 from semdrive.perception.cache import perception_stage
 from semdrive.perception.segmentation import SegmentationNet, save_checkpoint
-from semdrive.training.run import RUN_ID_FILE
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +101,7 @@ def test_train_logs_an_mlflow_run_and_resumes(
 
 
 def test_unknown_or_missing_experiment_lists_the_valid_names(tiny_shards: Path, tmp_path) -> None:
-    from semdrive.training.run import prepare
+    from semdrive.experiment import prepare
 
     with pytest.raises(Exception, match="camera"):
         _train_cfg(tiny_shards, tmp_path, "no_such_model")

@@ -18,9 +18,9 @@ min_lr_factor: 0.05         # then a half cosine down to this share of lr
 net:
   _target_: semdrive.models.driving.DrivingModel
   # Width F of the semantic map vector n_t, fixed by the shards' encoding: `data.feature_dim`
-  # when the data config has it, else 37 (len(semdrive.dataset.encoding.feature_layout()[0]);
+  # when the data config has it, else the encoding's (semdrive.contracts.feature_dim;
   # ShardDataModule.feature_dim gives it for a shards folder).
-  feature_dim: ${oc.select:data.feature_dim,37}
+  feature_dim: ${oc.select:data.feature_dim,${contract:feature_dim}}
   render_key: here            # here | tomtom: which visual map render the model reads
   drivelet_loss_weight: 1.0   # SmoothL1 on the t+1..t+3 s drivelet, next to the t+1 s term
   smooth_l1_beta: 1.0

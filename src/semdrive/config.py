@@ -14,6 +14,11 @@ from pathlib import Path
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig, OmegaConf
 
+from semdrive import contracts
+
+if not OmegaConf.has_resolver("contract"):
+    OmegaConf.register_new_resolver("contract", contracts.resolve)
+
 
 def conf_dir() -> Path:
     """The ``conf/`` folder: ``$SEMDRIVE_CONF_DIR`` or the repository's own."""

@@ -5,5 +5,5 @@ _target_: semdrive.models.attention.MapAttention
 feature_dim: ${model.net.feature_dim}
 hidden_dim: ${model.net.camera.lstm_hidden}
 widths: [128, 64]
-num_classes: 19
+num_classes: ${contract:num_classes}
 eps: 1.0e-19

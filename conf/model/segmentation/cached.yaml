@@ -3,4 +3,4 @@
 # same network as model/segmentation=frozen, run once per frame ahead of training); goes with
 # model/camera=cached_lstm.
 _target_: semdrive.models.segmentation.CachedMasks
-num_classes: 19
+num_classes: ${contract:num_classes}

@@ -30,6 +30,7 @@ import torch
 import webdataset as wds
 from torch.utils.data import Dataset
 
+from semdrive.contracts import ShardStats
 from semdrive.dataset.index import SampleIndex, decode_image
 from semdrive.perception.cache import PerceptionCache
 
@@ -256,14 +257,11 @@ class ShardDataModule(L.LightningDataModule):
                 raise ValueError(f"{split}_every_n_frames must be >= 1, not {n}")
         self.every_n_frames = steps
         self.test_every_n_frames = test_every_n_frames
-        stats_path = self.shards_dir / "stats.json"
-        if not stats_path.is_file():
-            raise FileNotFoundError(f"{stats_path} not found: run the shards stage first")
-        self.stats = json.loads(stats_path.read_text())
-        self.normalisation = self.stats["normalisation"]
-        self.history = int(self.stats["spec"]["history"])
-        self.feature_dim = len(self.stats["features"]["names"])
-        groups = list(self.stats["features"]["groups"])
+        self.stats = ShardStats.read(self.shards_dir)
+        self.normalisation = self.stats.normalisation
+        self.history = self.stats.history
+        self.feature_dim = self.stats.feature_dim
+        groups = list(self.stats.feature_groups)
         unknown = sorted(set(drop_feature_groups) - set(groups))
         if unknown:
             raise ValueError(f"no feature groups {unknown}; the shards have {sorted(set(groups))}")
@@ -279,7 +277,7 @@ class ShardDataModule(L.LightningDataModule):
             if self.perception_dir is None:
                 raise ValueError(f"the inputs {list(cached)} need a perception_dir")
             self.perception = PerceptionCache(self.perception_dir)
-            step, stride = self.perception.frame_step, int(self.stats["spec"].get("stride", 1))
+            step, stride = self.perception.frame_step, self.stats.stride
             bad = {s: n for s, n in self.every_n_frames.items() if n % step}
             if stride % step or bad:
                 raise ValueError(
@@ -291,7 +289,7 @@ class ShardDataModule(L.LightningDataModule):
         self.decoder = SampleDecoder(
             self.normalisation, self.history, self.camera_size, self.render_size, renders,
             camera, self.dropped, self.perception, cached,
-            int(self.stats["spec"].get("stride", 1)),
+            self.stats.stride,
         )  # fmt: skip
 
     def select_inputs(self, inputs: Sequence[str]) -> None:
@@ -303,7 +301,7 @@ class ShardDataModule(L.LightningDataModule):
         self._set_decoder(renders, "camera" in inputs, cached)
 
     def _urls(self, split: str) -> list[str]:
-        return [str(self.shards_dir / split / name) for name in self.stats["shards"][split]]
+        return [str(self.shards_dir / split / name) for name in self.stats.shards[split]]
 
     def uses_index(self, split: str, every_n_frames: int) -> bool:
         """Whether ``split`` is read from the sample index (fast) rather than the shards: the
@@ -346,7 +344,7 @@ class ShardDataModule(L.LightningDataModule):
         )
         loader = wds.WebLoader(pipeline, batch_size=None, num_workers=self.num_workers)
         if train:
-            samples = self.stats["samples"]["train"] // every_n_frames
+            samples = self.stats.samples["train"] // every_n_frames
             loader = loader.with_epoch(self._train_batches(samples))
         return loader
 
@@ -396,6 +394,10 @@ class ShardDataModule(L.LightningDataModule):
     def test_dataloader(self) -> Iterator:
         """Every ``test_every_n_frames``-th frame of the test split (1: all of them)."""
         return self._loader("test", train=False, every_n_frames=self.test_every_n_frames)
+
+    def predict_dataloader(self) -> Iterator:
+        """What ``Trainer.predict`` scores: the test split, as :meth:`test_dataloader`."""
+        return self.test_dataloader()
 
     def split_dataloader(self, split: str, every_n_frames: int = 1) -> Iterator:
         """Every ``every_n_frames``-th sample of ``split`` exactly once, in shard order (no

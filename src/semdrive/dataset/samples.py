@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from semdrive.contracts import DRIVELET_HORIZONS_S as HORIZONS_S
+from semdrive.contracts import RATE_HZ
 from semdrive.dataset.encoding import encode_semantic_features
 from semdrive.recording.schema import HERE_COLUMNS
 
-RATE_HZ = 10
-HORIZONS_S = (1, 2, 3)
 TARGET_COLUMNS = ("canSteering", "canSpeed")
 DISTANCE_COLUMNS = ("hereSignal", "herePedestrian", "hereYield", "hereIntersection")
 

@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 import webdataset as wds
 
+from semdrive.contracts import SHARD_STATS_FILE
 from semdrive.dataset.encoding import feature_layout
 from semdrive.dataset.samples import (
     IndexReport,
@@ -203,7 +204,7 @@ def write_shards(
             "features": {"names": list(names), "groups": groups.tolist()},
             "write_s": round(time.perf_counter() - started, 2),
         }
-        write_json(stats, tmp / "stats.json")
+        write_json(stats, tmp / SHARD_STATS_FILE)
     log.info("shards: %s; %s", stats["samples"], report.summary())
     return stats
 

@@ -33,7 +33,7 @@ from semdrive.io import atomic_dir, write_json
 
 log = logging.getLogger(__name__)
 #: Table II's part columns of this row (the report reads them from the run's tag).
-MODEL_PARTS = {"SemMap": "✓"}
+MODEL_PARTS = {"semantic_map": True}  # the report's part columns (ImitationModule.describe)
 
 
 def _samples(

@@ -19,9 +19,8 @@ import pandas as pd
 from sklearn.cluster import KMeans
 from sklearn.metrics import pairwise_distances_argmin
 
+from semdrive.contracts import DRIVELET_HORIZONS_S as HORIZONS_S
 from semdrive.io import write_json
-
-HORIZONS_S = (1, 2, 3)
 
 
 def drivelet_columns(who: str) -> list[str]:

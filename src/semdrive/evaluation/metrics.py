@@ -1,6 +1,6 @@
 """The paper's section V metrics over a table of predictions (one row per test sample).
 
-The table is what :func:`semdrive.evaluation.predict.predict_table` writes: the human's and
+The table is what :func:`semdrive.evaluation.predict.prediction_table` builds: the human's and
 the model's (steering, speed) at t+1, t+2, t+3 s, the subsets each sample belongs to
 (``in_S``, ``in_A`` ...), and the distances to the next traffic light, crosswalk and yield
 sign. Everything here is a plain function of that table, so that a user can score

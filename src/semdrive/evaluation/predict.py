@@ -15,12 +15,9 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-import torch
 
-from semdrive.dataset.datamodule import images_to_float
+from semdrive.contracts import CITYSCAPES_CLASSES
 from semdrive.evaluation.drivelets import HORIZONS_S
-from semdrive.models.driving import DrivingModel
-from semdrive.sensors.labels import CITYSCAPES_CLASSES
 
 log = logging.getLogger(__name__)
 #: Drive360 distance columns (metres to the next feature along the route) -> table names.
@@ -55,29 +52,18 @@ def _drivelet_columns(who: str, drivelet: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-@torch.inference_mode()
-def predict_table(
-    net: DrivingModel,
-    batches: Iterable[dict[str, Any]],
-    subsets: Sequence[str] = ("S", "A", "B", "C"),
-    device: torch.device | str = "cpu",
+def prediction_table(
+    outputs: Iterable[Mapping[str, Any]], subsets: Sequence[str] = ("S", "A", "B", "C")
 ) -> pd.DataFrame:
-    """Predictions of ``net`` (in eval mode) over ``batches`` of the shards' DataModule."""
-    net = net.eval().to(device)
+    """The table of the batches' predictions: ``outputs`` are what the LightningModules'
+    ``predict_step`` returns (``Trainer.predict``), one mapping per batch."""
     parts: list[pd.DataFrame] = []
-    for batch in batches:
-        batch = images_to_float(
-            {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-        )
-        prediction = net(batch)
+    for out in outputs:
         columns = prediction_columns(
-            batch["meta"],
-            batch["target_raw"].cpu().numpy(),
-            prediction.drivelet_real.cpu().numpy(),
-            subsets,
+            out["meta"], np.asarray(out["human"]), np.asarray(out["drivelet"]), subsets
         )
-        if prediction.attention is not None:
-            weights = prediction.attention[:, -1].cpu().numpy()  # step t
+        if out.get("attention") is not None:
+            weights = np.asarray(out["attention"])  # step t
             for c, name in enumerate(CITYSCAPES_CLASSES[: weights.shape[1]]):
                 columns[f"attention_{name.replace(' ', '_')}"] = weights[:, c]
         parts.append(pd.DataFrame(columns))

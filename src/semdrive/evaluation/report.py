@@ -27,7 +27,6 @@ from omegaconf import DictConfig, OmegaConf
 from semdrive.evaluation.drivelets import DriveletClusters, drivelet_columns
 from semdrive.evaluation.metrics import SITUATIONS, evaluation_metrics
 from semdrive.io import atomic_path, write_csv
-from semdrive.training.experiments import compose_experiment
 
 log = logging.getLogger(__name__)
 SUBSET_TITLES = {
@@ -46,20 +45,17 @@ METRIC_COLUMNS = [
 PART_COLUMNS = ("Camera", "Render", "SemMap", "SegMask", "Attention", "Hu-like")
 
 
-def model_parts(name: str, size: str) -> dict[str, str]:
-    """Table II's part columns of an experiment, read from its composed config."""
-    cfg = compose_experiment(name, size=size)
-    net = cfg.model.net
-    camera = net.get("camera")
-    render = {"here": "H", "tomtom": "T"}[net.render_key] if net.get("visual_map") else ""
-    return {
-        "Camera": "✓" if camera is not None else "",
-        "Render": render,
-        "SemMap": "✓" if net.get("semantic_map") is not None else "",
-        "SegMask": "✓" if camera is not None and camera.get("masks") is not None else "",
-        "Attention": "✓" if camera is not None and camera.get("attention") is not None else "",
-        "Hu-like": "✓" if str(cfg.model._target_).endswith("HumanLikeModule") else "",
-    }
+def model_parts(tag: str | None) -> dict[str, str]:
+    """Table II's part columns from a run's ``model_parts`` tag (what the trained module
+    declared: ``ImitationModule.describe``); empty cells without one."""
+    parts = json.loads(tag) if tag else {}
+    check = {
+        "Camera": "camera", "SemMap": "semantic_map", "SegMask": "segmentation_masks",
+        "Attention": "attention", "Hu-like": "human_like",
+    }  # fmt: skip
+    columns = {column: "✓" if parts.get(key) else "" for column, key in check.items()}
+    columns["Render"] = {"here": "H", "tomtom": "T"}.get(str(parts.get("render")), "")
+    return {column: columns[column] for column in PART_COLUMNS}
 
 
 def latest_runs(
@@ -96,7 +92,7 @@ def _mean_std(runs: Sequence[Any], key: str) -> tuple[float | None, float | None
     return float(np.mean(values)), std
 
 
-def results_table(runs: dict[str, Sequence[Any]], size: str) -> pd.DataFrame:
+def results_table(runs: dict[str, Sequence[Any]]) -> pd.DataFrame:
     """One row per experiment: the mean over its seeds' runs, and ``<column> ±`` the
     standard deviation across them (empty with one seed)."""
     rows = []
@@ -106,12 +102,7 @@ def results_table(runs: dict[str, Sequence[Any]], size: str) -> pd.DataFrame:
             continue
         run = seed_runs[0]
         cfg_id = run.data.tags.get("paper_model_id", "")
-        tagged = run.data.tags.get("model_parts")  # runs that are no Hydra experiment
-        parts = (
-            {c: json.loads(tagged).get(c, "") for c in PART_COLUMNS}
-            if tagged
-            else model_parts(name, size)
-        )
+        parts = model_parts(run.data.tags.get("model_parts"))
         row: dict[str, Any] = {"Model": name, "Paper id": cfg_id, **parts, "Seeds": len(seed_runs)}
         columns = [(f"test/{subset}/{metric}", header) for subset, metric, header in METRIC_COLUMNS]
         columns += [
@@ -479,7 +470,7 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
         cfg.mlflow.tracking_uri, cfg.mlflow.experiment_name, experiments,
         str(cfg.world.name), str(cfg.training_size),
     )  # fmt: skip
-    table = results_table(runs, str(cfg.training_size))
+    table = results_table(runs)
     if table.empty:
         raise ValueError("no evaluated runs to report: run the evaluate stage first")
     tables = _predictions(Path(cfg.evaluation_dir), list(table["Model"]))

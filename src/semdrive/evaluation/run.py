@@ -13,11 +13,12 @@ from __future__ import annotations
 import json
 import logging
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
+import lightning as L
 import numpy as np
-import torch
 from mlflow.entities import Metric
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
@@ -25,9 +26,9 @@ from omegaconf import DictConfig, OmegaConf
 from semdrive.dataset.datamodule import ShardDataModule
 from semdrive.evaluation.drivelets import DriveletClusters, drivelets
 from semdrive.evaluation.metrics import evaluation_metrics, flat_metrics
-from semdrive.evaluation.predict import predict_table
+from semdrive.evaluation.predict import prediction_table
+from semdrive.experiment import RUN_ID_FILE, prepare, read_run_id
 from semdrive.io import atomic_dir, write_json
-from semdrive.training.run import RUN_ID_FILE, prepare
 
 log = logging.getLogger(__name__)
 
@@ -58,22 +59,35 @@ def fit_clusters(cfg: DictConfig) -> dict[str, Any]:
     return clusters.info
 
 
-def load_checkpoint(module: torch.nn.Module, checkpoint: Path) -> None:
-    if not checkpoint.is_file():
-        raise FileNotFoundError(
-            f"{checkpoint} not found: train first (python src/train.py +experiment=...)"
-        )
-    state = torch.load(checkpoint, map_location="cpu", weights_only=False)
-    module.load_state_dict(state["state_dict"])
+def predict(
+    cfg: DictConfig, module: L.LightningModule, datamodule: ShardDataModule, checkpoint: Path
+) -> list[dict[str, Any]]:
+    """``Trainer.predict`` of the checkpoint over the test split, on the training config's
+    accelerator (a GPU where there is one) and one device: the table needs every batch in one
+    process (a multi-GPU predict would split them across ranks)."""
+    trainer = L.Trainer(
+        accelerator=str(cfg.trainer.accelerator),
+        devices=1,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        deterministic=bool(cfg.trainer.get("deterministic", True)),
+    )
+    with warnings.catch_warnings():  # the loaders' workers are the config's choice
+        warnings.filterwarnings("ignore", message=".*does not have many workers.*")
+        outputs = trainer.predict(module, datamodule=datamodule, ckpt_path=str(checkpoint))
+    return list(outputs or [])
 
 
 def log_to_mlflow(cfg: DictConfig, metrics: dict[str, float]) -> str | None:
     """Add the test metrics to the run the training wrote; ``None`` without one."""
-    run_id_file = Path(cfg.checkpoint_dir) / RUN_ID_FILE
-    if not run_id_file.is_file():
-        log.warning("no %s: test metrics not logged to MLflow", run_id_file)
+    run_id = read_run_id(cfg.checkpoint_dir)
+    if run_id is None:
+        log.warning(
+            "no %s in %s: test metrics not logged to MLflow", RUN_ID_FILE, cfg.checkpoint_dir
+        )
         return None
-    run_id = run_id_file.read_text().strip()
     client = MlflowClient(tracking_uri=cfg.mlflow.tracking_uri)
     now = int(time.time() * 1000)
     client.log_batch(run_id, metrics=[Metric(k, v, now, 0) for k, v in metrics.items()])
@@ -87,10 +101,9 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
     if not checkpoint.is_file():
         raise FileNotFoundError(f"no checkpoint {checkpoint}: train {cfg.experiment.name} first")
     cfg, datamodule, module = prepare(cfg)
-    load_checkpoint(module, checkpoint)
     started = time.perf_counter()
     subsets = list(cfg.evaluation.subsets)
-    table = predict_table(module.net, datamodule.test_dataloader(), subsets)
+    table = prediction_table(predict(cfg, module, datamodule, checkpoint), subsets)
     seconds = time.perf_counter() - started
     clusters = DriveletClusters.load(cfg.evaluation.clusters)
     metrics = evaluation_metrics(

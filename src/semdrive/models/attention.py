@@ -15,6 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from semdrive.contracts import NUM_CLASSES
 from semdrive.models.layers import MLP
 
 #: The paper's epsilon: below this norm the vector is divided by epsilon instead.
@@ -46,7 +47,7 @@ class MapAttention(nn.Module):
         feature_dim: int,
         hidden_dim: int = 64,
         widths: Sequence[int] = (128, 64),
-        num_classes: int = 19,
+        num_classes: int = NUM_CLASSES,
         eps: float = PAPER_EPSILON,
     ) -> None:
         super().__init__()

@@ -37,10 +37,12 @@ from typing import TypedDict
 import torch
 from torch import Tensor
 
-#: Drivelet horizon of the targets: the actions at t+1, t+2 and t+3 s.
-HORIZON = 3
-#: Signals per action: steering-wheel angle and speed, in that order.
-SIGNALS = ("steering", "speed")
+from semdrive import contracts
+from semdrive.contracts import DRIVELET_SIGNALS, DRIVELET_STEPS, NUM_CLASSES
+
+#: Drivelet steps of the targets and their signals (semdrive.contracts).
+HORIZON = DRIVELET_STEPS
+SIGNALS = DRIVELET_SIGNALS
 
 
 class DrivingBatch(TypedDict, total=False):
@@ -99,12 +101,12 @@ def random_batch(
     history: int = 2,
     image_hw: tuple[int, int] = (36, 64),
     map_hw: tuple[int, int] = (48, 48),
-    feature_dim: int = 37,
+    feature_dim: int | None = None,
     generator: torch.Generator | None = None,
     device: torch.device | str = "cpu",
     cache_feature_shape: tuple[int, int, int] = (960, 2, 4),
     cache_mask_hw: tuple[int, int] = (18, 32),
-    num_classes: int = 19,
+    num_classes: int = NUM_CLASSES,
 ) -> DrivingBatch:
     """A batch that follows the contract, filled with random values (tests and benchmarks);
     the cached inputs at the perception stage's default shapes unless given."""
@@ -113,6 +115,8 @@ def random_batch(
         return torch.rand(*shape, generator=generator).to(device)
 
     b, k = batch_size, history
+    if feature_dim is None:
+        feature_dim = contracts.feature_dim()
     batch = DrivingBatch(
         camera=uniform(b, k, 3, *image_hw),
         here=uniform(b, k, 3, *map_hw),

@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from semdrive.sensors.labels import NUM_CLASSES
+from semdrive.contracts import NUM_CLASSES
 
 
 class SegmentationMasks(nn.Module):

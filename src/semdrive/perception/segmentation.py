@@ -49,10 +49,10 @@ from torchvision.models.segmentation import (
     lraspp_mobilenet_v3_large,
 )
 
+from semdrive.contracts import CITYSCAPES_CLASSES, NUM_CLASSES, VOID
 from semdrive.io import atomic_path
 from semdrive.recording.reader import list_routes, read_recordings, route_info
 from semdrive.recording.schema import CAMERA_FRONT, CAMERA_FRONT_LABEL
-from semdrive.sensors.labels import CITYSCAPES_CLASSES, NUM_CLASSES, VOID
 
 log = logging.getLogger(__name__)
 

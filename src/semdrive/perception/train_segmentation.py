@@ -24,6 +24,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader
 
+from semdrive.contracts import NUM_CLASSES
 from semdrive.io import write_json
 from semdrive.perception.segmentation import (
     SegmentationFrames,
@@ -40,7 +41,6 @@ from semdrive.perception.segmentation import (
     split_routes,
 )
 from semdrive.recording.reader import read_recordings
-from semdrive.sensors.labels import NUM_CLASSES
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +87,7 @@ def _fit(
         deterministic=train.get("deterministic", True),
         logger=False,
         enable_checkpointing=False,
-        enable_progress_bar=False,
+        enable_progress_bar=bool(train.get("progress_bar", True)),
         enable_model_summary=False,
         num_sanity_val_steps=0,
         check_val_every_n_epoch=1,

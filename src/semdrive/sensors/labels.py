@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from semdrive.contracts import NUM_CLASSES
+
 ROAD = 0
 SIDEWALK = 1
 BUILDING = 2
@@ -29,33 +31,6 @@ BUS = 15
 TRAIN = 16
 MOTORCYCLE = 17
 BICYCLE = 18
-VOID = 255
-
-NUM_CLASSES = 19
-
-# Class names indexed by train id, spelled as in the Cityscapes scripts.
-CITYSCAPES_CLASSES: tuple[str, ...] = (
-    "road",
-    "sidewalk",
-    "building",
-    "wall",
-    "fence",
-    "pole",
-    "traffic light",
-    "traffic sign",
-    "vegetation",
-    "terrain",
-    "sky",
-    "person",
-    "rider",
-    "car",
-    "truck",
-    "bus",
-    "train",
-    "motorcycle",
-    "bicycle",
-)
-
 # The standard Cityscapes colours (RGB) of the 19 train ids, for visualising labels.
 CITYSCAPES_PALETTE: tuple[tuple[int, int, int], ...] = (
     (128, 64, 128),

@@ -1,17 +1,11 @@
-"""LightningModules that train the driving models, and building them from Hydra configs.
+"""LightningModules that train the driving models (built from Hydra configs by
+:mod:`semdrive.experiment`) and the training run.
 
 - :class:`ImitationModule`: SmoothL1 imitation (models 1-6 and the baselines).
 - :class:`HumanLikeModule`: imitation + adversarial drivelet loss (models 7 and 8).
 - :class:`EncoderPretrainModule`: one encoder alone, before it joins a driving model.
 """
 
-from semdrive.training.experiments import (
-    available_experiments,
-    build_driving_model,
-    build_lightning_module,
-    check_experiment,
-    compose_experiment,
-)
 from semdrive.training.humanlike import HumanLikeModule
 from semdrive.training.imitation import ImitationModule
 from semdrive.training.pretrain import EncoderPretrainModule
@@ -21,10 +15,5 @@ __all__ = [
     "EncoderPretrainModule",
     "HumanLikeModule",
     "ImitationModule",
-    "available_experiments",
-    "build_driving_model",
-    "build_lightning_module",
-    "check_experiment",
-    "compose_experiment",
     "make_deterministic",
 ]

@@ -39,6 +39,8 @@ class HumanLikeModule(ImitationModule):
     and the imitation terms; validation is :class:`ImitationModule`'s plus ``val/d_accuracy``.
     """
 
+    human_like = True
+
     def __init__(
         self,
         net: DrivingModel,

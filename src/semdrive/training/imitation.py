@@ -9,6 +9,7 @@ the validation split in real units.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 from lightning.pytorch import LightningModule
@@ -43,6 +44,14 @@ class ImitationModule(LightningModule):
         self.val_mse_steering = MeanSquaredError()
         self.val_mse_speed = MeanSquaredError()
 
+    #: Whether the module trains the driving model against a discriminator.
+    human_like = False
+
+    def describe(self) -> dict[str, object]:
+        """The model's parts (the driving model's and the training's), as the run's
+        ``model_parts`` tag: what the report's part columns show."""
+        return {**self.net.describe(), "human_like": self.human_like}
+
     def forward(self, batch: DrivingBatch) -> DrivingPrediction:
         return self.net(batch)
 
@@ -64,6 +73,19 @@ class ImitationModule(LightningModule):
         self.log("val/mse_steering_deg2", self.val_mse_steering, batch_size=size)
         self.log("val/mse_speed_kmh2", self.val_mse_speed, batch_size=size)
         return prediction
+
+    def predict_step(self, batch: DrivingBatch, batch_idx: int) -> dict[str, Any]:
+        """What the evaluation tabulates of a batch (semdrive.evaluation.predict): where the
+        samples are, the human's and the predicted drivelet in real units, and the attention
+        weights of step t (``None`` without attention), all on the CPU."""
+        prediction = self.net(batch)
+        attention = prediction.attention
+        return {
+            "meta": batch["meta"],
+            "human": batch["target_raw"].cpu(),
+            "drivelet": prediction.drivelet_real.cpu(),
+            "attention": None if attention is None else attention[:, -1].cpu(),
+        }
 
     def configure_optimizers(self) -> dict:
         optimizer = torch.optim.Adam(trainable(self.net), lr=self.lr)
