@@ -54,6 +54,20 @@ def reported_as_one_line() -> Iterator[None]:
         raise SystemExit(EXIT_USER_ERROR) from None
 
 
+def one_handler_per_record(names: Sequence[str] = ("lightning.pytorch", "mlflow")) -> None:
+    """Libraries that add their own stream handler (Lightning when imported before logging was
+    configured) print every record twice once Hydra's root handler exists: let them use the
+    root's handler only."""
+    if not logging.getLogger().handlers:
+        return
+    for name in names:
+        library = logging.getLogger(name)
+        for handler in list(library.handlers):
+            if isinstance(handler, logging.StreamHandler):
+                library.removeHandler(handler)
+        library.propagate = True
+
+
 def hydra_entry(config_name: str, task: Callable[[DictConfig], object]) -> Callable[[], None]:
     """A Hydra ``main`` for ``src/<script>.py`` whose config and job errors are one line.
 
@@ -67,6 +81,7 @@ def hydra_entry(config_name: str, task: Callable[[DictConfig], object]) -> Calla
 
     @hydra.main(config_path=str(conf_dir()), config_name=config_name, version_base="1.3")
     def _main(cfg: DictConfig) -> None:
+        one_handler_per_record()
         with reported_as_one_line():
             task(cfg)
 

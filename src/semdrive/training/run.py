@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -100,7 +101,10 @@ def train(cfg: DictConfig) -> dict[str, float]:
         fast_dev_run=bool(cfg.fast_dev_run),
         default_root_dir=str(checkpoint_dir),
     )
-    trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
+    with warnings.catch_warnings():
+        # The folder holds the run id written above (and, resuming, the checkpoints): expected.
+        warnings.filterwarnings("ignore", message=".*Checkpoint directory .* exists and is not")
+        trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     write_json(
         {"run_id": logger.run_id, "experiment": cfg.experiment.name, "metrics": metrics},
