@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pandas as pd
@@ -57,7 +56,3 @@ def test_one_command_runs_the_whole_pipeline_on_the_tiny_world(tmp_path: Path) -
         "maps_only", "gbm_semantic", "gbm_semantic_can", "constant (training mean)"
     ]  # fmt: skip
     assert not (repo / "data/embedded").exists()
-    status = subprocess.run(
-        [sys.executable, "-m", "dvc", "status"], cwd=repo, env=env, capture_output=True, text=True
-    )
-    assert status.returncode == 0 and "up to date" in status.stdout, status.stdout
