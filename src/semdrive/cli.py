@@ -11,10 +11,10 @@ import json
 import logging
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
 from semdrive.config import load_config, to_dict
 from semdrive.errors import reported_as_one_line
+from semdrive.layout import DataLayout
 
 log = logging.getLogger("semdrive")
 
@@ -50,10 +50,8 @@ def _matching(args: argparse.Namespace) -> int:
     from semdrive.maps.stages import match_recordings
 
     cfg = to_dict(load_config("matching", args.overrides))
-    data = Path(cfg["data_dir"])
-    summary = match_recordings(
-        data / "recordings", data / "matched", MatcherConfig(**cfg["matcher"])
-    )
+    data = DataLayout(cfg["data_dir"])
+    summary = match_recordings(data.recordings, data.matched, MatcherConfig(**cfg["matcher"]))
     print(
         json.dumps(
             {"fixes": summary["fixes"], "routes": len(summary["routes"]), "rows": summary["rows"]}
@@ -66,12 +64,12 @@ def _features(args: argparse.Namespace) -> int:
     from semdrive.maps.stages import annotate_recordings
 
     cfg = to_dict(load_config("features", args.overrides))
-    data = Path(cfg["data_dir"])
-    free_flow = {p.name.removesuffix(".freeflow.csv"): p for p in data.glob("maps/*.freeflow.csv")}
+    data = DataLayout(cfg["data_dir"])
+    free_flow = {p.name.removesuffix(".freeflow.csv"): p for p in data.maps.glob("*.freeflow.csv")}
     summary = annotate_recordings(
-        data / "recordings",
-        data / "matched",
-        data / "annotated",
+        data.recordings,
+        data.matched,
+        data.annotated,
         render_size_px=int(cfg["render_size_px"]),
         free_flow_by_map=free_flow,
     )

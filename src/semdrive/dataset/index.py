@@ -32,6 +32,7 @@ import numpy as np
 
 from semdrive.dataset.samples import SampleSpec
 from semdrive.io import atomic_dir, write_json
+from semdrive.layout import DataLayout
 
 log = logging.getLogger(__name__)
 INDEX_FILE = "index.json"
@@ -160,7 +161,7 @@ def samples_stage(cfg: Mapping[str, Any]) -> dict[str, Any]:
     index = cfg["index"]
     return write_index(
         plan,
-        Path(cfg["data_dir"]) / "samples",
+        DataLayout(cfg["data_dir"]).samples,
         spec=spec,
         every_n_frames=dict(index["every_n_frames"]),
         render_size=int(index["render_size"]),

@@ -35,6 +35,7 @@ from semdrive.dataset.samples import (
     subset_membership,
 )
 from semdrive.io import atomic_dir, write_json
+from semdrive.layout import DataLayout
 from semdrive.recording.reader import list_routes, read_embedded_route
 from semdrive.recording.schema import ANNOTATED_FILE
 
@@ -211,8 +212,8 @@ def write_shards(
 
 def _stage_inputs(cfg: Mapping[str, Any]) -> tuple[list[pd.DataFrame], dict[str, Any]]:
     """The annotated route tables of ``data_dir`` and the planning arguments from the config."""
-    data = Path(cfg["data_dir"])
-    recordings, annotated = data / "recordings", data / "annotated"
+    data = DataLayout(cfg["data_dir"])
+    recordings, annotated = data.recordings, data.annotated
     tables = []
     for route_dir in list_routes(recordings):
         table, _ = read_embedded_route(
@@ -242,7 +243,7 @@ def shards_stage(cfg: Mapping[str, Any]) -> dict[str, Any]:
     tables, arguments = _stage_inputs(cfg)
     return write_shards(
         tables,
-        Path(cfg["data_dir"]) / "shards",
+        DataLayout(cfg["data_dir"]).shards,
         samples_per_shard=int(cfg["samples_per_shard"]),
         **arguments,
     )

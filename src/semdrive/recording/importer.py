@@ -24,6 +24,7 @@ from typing import Any
 import pandas as pd
 
 from semdrive.io import atomic_dir, write_csv, write_json
+from semdrive.layout import DataLayout
 from semdrive.recording.reader import FRAME_RATE_HZ, ReadReport, read_drive360_csv
 from semdrive.recording.schema import (
     CAMERA_FRONT,
@@ -91,10 +92,11 @@ def import_drive360(world: Mapping[str, Any], out_dir: Path | str) -> dict[str, 
         log.warning("%d rows repeat a (route, chapter, frame): dropped", duplicated.sum())
         table = table[~duplicated]
     out = Path(out_dir)
-    with atomic_dir(out / "maps") as maps:
+    layout = DataLayout(out)
+    with atomic_dir(layout.maps) as maps:
         shutil.copy2(osm, maps / osm.name)
     routes = []
-    with atomic_dir(out / "recordings") as recordings:
+    with atomic_dir(layout.recordings) as recordings:
         for route, rows in table.groupby("route", sort=True):
             route_dir = recordings / str(route)
             route_dir.mkdir(parents=True)
@@ -123,7 +125,7 @@ def import_drive360(world: Mapping[str, Any], out_dir: Path | str) -> dict[str, 
         "read_report": asdict(report) if report is not None else {},
         "duplicate_rows_dropped": int(duplicated.sum()),
     }
-    with atomic_dir(out / "world") as world_dir:
+    with atomic_dir(layout.world) as world_dir:
         write_json(summary, world_dir / "import_summary.json")
     write_json({k: v for k, v in summary.items() if k != "routes"}, out / "simulate_summary.json")
     return summary

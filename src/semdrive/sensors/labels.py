@@ -10,7 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from semdrive.contracts import NUM_CLASSES
+# The class list and VOID are the project's contract; the camera and the tests read them here
+# next to the train ids and colours.
+from semdrive.contracts import CITYSCAPES_CLASSES as CITYSCAPES_CLASSES
+from semdrive.contracts import NUM_CLASSES as NUM_CLASSES
+from semdrive.contracts import VOID as VOID
 
 ROAD = 0
 SIDEWALK = 1

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from semdrive.layout import DataLayout
 from semdrive.recording.reader import read_recordings
 
 PERCENTILES = (1, 5, 25, 50, 75, 95, 99)
@@ -215,7 +216,7 @@ def plausibility_report(
     out_dir = Path(out_dir)
     d = DrivingDefinitions(**dict(definitions or {}))
     summary = json.loads((out_dir / "simulate_summary.json").read_text())
-    table, read = read_recordings(out_dir / "recordings", with_ground_truth=True)
+    table, read = read_recordings(DataLayout(out_dir).recordings, with_ground_truth=True)
     speed_by_limit = {}
     for limit, rows in table.groupby("speed_limit_kmh"):
         moving = rows["canSpeed"][rows["canSpeed"] > 1.0]
@@ -241,7 +242,7 @@ def plausibility_report(
         "hours": round(summary["hours"], 3),
         "frames": summary["frames"],
         "wall_s": round(summary["wall_s"], 1),
-        "disk_mb": round(_disk_size_mb(out_dir / "recordings"), 1),
+        "disk_mb": round(_disk_size_mb(DataLayout(out_dir).recordings), 1),
         "red_light_crossings": int(summary["red_light_crossings"]),
         "reader": read.summary(),
         "speed_kmh_by_limit": speed_by_limit,
