@@ -21,12 +21,14 @@ def read_osm(
     path: str | os.PathLike[str],
     *,
     locations: bool = True,
+    ways_only: bool = False,
     area_keys: Sequence[str] = (),
     key_filter: Sequence[str] = (),
 ) -> Iterator[Any]:
     """Stream the objects of an OSM file.
 
-    ``locations`` gives way nodes their coordinates; ``area_keys`` also yields areas (closed ways
+    ``locations`` gives way nodes their coordinates; ``ways_only`` skips nodes and relations;
+    ``area_keys`` also yields areas (closed ways
     and multipolygon relations) carrying one of these keys; ``key_filter`` keeps only objects with
     one of these keys. Raises ``FileNotFoundError`` for a missing file and ``ValueError`` (naming
     the file) for one that is not OSM.
@@ -34,7 +36,11 @@ def read_osm(
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"OSM file not found: {path}")
-    processor = osmium.FileProcessor(str(path))
+    processor = (
+        osmium.FileProcessor(str(path), osmium.osm.WAY)
+        if ways_only
+        else osmium.FileProcessor(str(path))
+    )
     if locations:
         processor = processor.with_locations()
     if area_keys:

@@ -75,7 +75,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
-import osmium
 import pandas as pd
 import shapely
 
@@ -87,6 +86,7 @@ from semdrive.maps.route import (
     compass_bearing_deg,
     wrap_deg,
 )
+from semdrive.osm import read_osm
 from semdrive.recording.schema import HERE_COLUMNS
 
 #: Look-ahead distances (m) of the future-heading columns ``here{X}mHeading``.
@@ -146,10 +146,7 @@ def read_roundabout_way_ids(osm_path: str | os.PathLike[str]) -> np.ndarray:
     """OSM ids of the ``junction=roundabout|circular`` ways of a file (the road map keeps no
     junction tag, and a roundabout's exits are counted around the whole ring)."""
     ids: list[int] = []
-    processor = osmium.FileProcessor(os.fspath(osm_path), osmium.osm.WAY).with_filter(
-        osmium.filter.KeyFilter("junction")
-    )
-    for way in processor:
+    for way in read_osm(osm_path, locations=False, ways_only=True, key_filter=("junction",)):
         if way.tags.get("junction") in ("roundabout", "circular"):
             ids.append(way.id)
     return np.unique(np.asarray(ids, dtype=np.int64))
