@@ -11,8 +11,8 @@ import numpy as np
 import osmium
 import pytest
 import sumolib
-import yaml
 
+from semdrive.config import load_config, to_dict
 from semdrive.world.countryside import ORIGIN_LAT_DEG, ORIGIN_LON_DEG, write_countryside_osm
 from semdrive.world.ego_speed import route_geometry
 from semdrive.world.network import NetconvertError, build_net, osm_way_id_of_edge
@@ -25,7 +25,7 @@ from semdrive.world.traffic import (
 )
 
 REPO = Path(__file__).resolve().parents[1]
-TINY = yaml.safe_load((REPO / "conf" / "world" / "tiny.yaml").read_text(encoding="utf-8"))
+TINY = to_dict(load_config("simulate", ["world=tiny"]).world)  # tiny extends embedded
 COUNTRYSIDE = {k: v for k, v in TINY["maps"]["countryside"].items() if k != "kind"}
 EARTH_RADIUS_M = 6_371_008.8
 
