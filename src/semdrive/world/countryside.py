@@ -60,6 +60,7 @@ _Y_LOOP = -160.0  # loop street south of the main road
 _Y_SOUTH_END = -230.0  # south end of the cross street (the link starts here)
 
 Point = tuple[float, float]
+Segment = tuple[Point, Point]
 
 
 @dataclass
@@ -402,16 +403,77 @@ def _write_xml(osm: _OsmData, path: Path) -> None:
     tmp.replace(path)
 
 
-def write_countryside_osm(
-    path: str | os.PathLike[str],
-    *,
-    seed: int,
+@dataclass(frozen=True)
+class _Layout:
+    """Where villages, road ends and the return road lie: everything the parameters fix
+    before any random draw."""
+
+    centres_x: tuple[float, ...]  # village centres on the main road (y = 0)
+    x_west: float  # where the main road meets the western half circle
+    x_east: float
+    return_offset_m: float  # mean distance of the return road south of the main road
+    winding_amplitude_m: float
+
+    @classmethod
+    def plan(cls, villages: int, village_spacing_m: float, winding_amplitude_m: float) -> _Layout:
+        centres_x = tuple(k * village_spacing_m for k in range(villages))
+        end_gap_m = 0.5 * village_spacing_m
+        return cls(
+            centres_x=centres_x,
+            x_west=centres_x[0] - end_gap_m,
+            x_east=centres_x[-1] + end_gap_m,
+            return_offset_m=max(RETURN_OFFSET_M, 3.0 * winding_amplitude_m + 500.0),
+            winding_amplitude_m=winding_amplitude_m,
+        )
+
+    @property
+    def loop_radius_m(self) -> float:
+        return self.return_offset_m / 2.0
+
+    def signalised(self, k: int) -> bool:
+        """Every other village has traffic signals at its four-way junction."""
+        return k % 2 == 0
+
+    def linked(self, k: int) -> bool:
+        """Middle villages have a link street south to the return road."""
+        return 0 < k < len(self.centres_x) - 1
+
+    @property
+    def link_x(self) -> list[float]:
+        """x of the link streets (they continue the villages' cross streets)."""
+        return [c + _X_CROSS for k, c in enumerate(self.centres_x) if self.linked(k)]
+
+    def village_at(self, x: float) -> int | None:
+        """Index of the village whose 50 km/h zone contains ``x`` (None: countryside)."""
+        for k, c in enumerate(self.centres_x):
+            if c - VILLAGE_HALF_LENGTH_M - 1e-6 <= x < c + VILLAGE_HALF_LENGTH_M - 1e-6:
+                return k
+        return None
+
+    def main_quiet(self) -> tuple[tuple[float, float], ...]:
+        """Where the main road runs straight: its ends and the village zones."""
+        return (
+            (self.x_west, self.x_west),
+            (self.x_east, self.x_east),
+            *((c - VILLAGE_HALF_LENGTH_M, c + VILLAGE_HALF_LENGTH_M) for c in self.centres_x),
+        )
+
+    def return_quiet(self) -> tuple[tuple[float, float], ...]:
+        """Where the return road runs straight: its ends and around the link junctions."""
+        return (
+            (self.x_west, self.x_west),
+            (self.x_east, self.x_east),
+            *((x - QUIET_MARGIN_M, x + QUIET_MARGIN_M) for x in self.link_x),
+        )
+
+
+def _check_parameters(
     villages: int,
     village_spacing_m: float,
     winding_amplitude_m: float,
     winding_wavelength_m: float,
-) -> Path:
-    """Write the seeded countryside to ``path`` (OSM XML, atomically) and return the path."""
+) -> None:
+    """Reject parameters for which the layout's geometry does not fit together."""
     if villages < 1:
         raise ValueError("the countryside needs at least one village")
     if village_spacing_m < 2 * VILLAGE_HALF_LENGTH_M + 2 * RAMP_M:
@@ -421,222 +483,279 @@ def write_countryside_osm(
         )
     if winding_amplitude_m < 0 or winding_wavelength_m <= 0:
         raise ValueError("winding amplitude must be >= 0 and wavelength > 0")
-    path = Path(path)
-    rng = random.Random(seed)
-    osm = _OsmData()
 
-    centres_x = [k * village_spacing_m for k in range(villages)]
-    end_gap_m = 0.5 * village_spacing_m
-    x_west, x_east = centres_x[0] - end_gap_m, centres_x[-1] + end_gap_m
-    return_offset_m = max(RETURN_OFFSET_M, 3.0 * winding_amplitude_m + 500.0)
-    loop_radius_m = return_offset_m / 2.0
-    signalised = [k % 2 == 0 for k in range(villages)]
-    linked = [0 < k < villages - 1 for k in range(villages)]
 
-    def jitter(lo: float, hi: float) -> float:
-        return rng.uniform(lo, hi)
-
-    main_winding = _Winding(
-        amplitude_m=winding_amplitude_m * jitter(0.9, 1.0),
-        wavelength_m=winding_wavelength_m * jitter(0.95, 1.1),
-        phase_rad=jitter(0.0, 2 * math.pi),
-        modulation_phase_rad=jitter(0.0, 2 * math.pi),
-        quiet=(
-            (x_west, x_west),
-            (x_east, x_east),
-            *((c - VILLAGE_HALF_LENGTH_M, c + VILLAGE_HALF_LENGTH_M) for c in centres_x),
-        ),
-    )
-    link_x = [c + _X_CROSS for c, has in zip(centres_x, linked, strict=True) if has]
-    return_winding = _Winding(
-        amplitude_m=winding_amplitude_m * jitter(0.9, 1.0),
-        wavelength_m=winding_wavelength_m * jitter(1.0, 1.25),
-        phase_rad=jitter(0.0, 2 * math.pi),
-        modulation_phase_rad=jitter(0.0, 2 * math.pi),
-        quiet=(
-            (x_west, x_west),
-            (x_east, x_east),
-            *((x - QUIET_MARGIN_M, x + QUIET_MARGIN_M) for x in link_x),
-        ),
+def _draw_winding(
+    rng: random.Random,
+    amplitude_m: float,
+    wavelength_m: float,
+    wavelength_jitter: tuple[float, float],
+    quiet: tuple[tuple[float, float], ...],
+) -> _Winding:
+    """A winding with jittered amplitude, wavelength and phases (four draws, in this order),
+    so the two roads of a countryside do not wind in step."""
+    return _Winding(
+        amplitude_m=amplitude_m * rng.uniform(0.9, 1.0),
+        wavelength_m=wavelength_m * rng.uniform(*wavelength_jitter),
+        phase_rad=rng.uniform(0.0, 2 * math.pi),
+        modulation_phase_rad=rng.uniform(0.0, 2 * math.pi),
+        quiet=quiet,
     )
 
-    # --- main road: breakpoints at village zone edges and junction x positions -------------
-    main_junctions: dict[float, int] = {}
-    crossings_main: list[tuple[float, dict[str, str]]] = []
-    for k, c in enumerate(centres_x):
+
+def _main_road_fixed_nodes(osm: _OsmData, layout: _Layout) -> tuple[dict[float, int], list[float]]:
+    """The main road's nodes at given x (junctions, crossings, ends), created before the road
+    itself so the road reuses them; returns them by x, and the x of the crossings."""
+    fixed: dict[float, int] = {}
+    crossings: list[tuple[float, dict[str, str]]] = []
+    for k, c in enumerate(layout.centres_x):
         for dx in (_X_CROSS, _X_LOOP, _X_NORTH):
-            tags = {"highway": "traffic_signals"} if (dx == _X_CROSS and signalised[k]) else {}
-            main_junctions[c + dx] = osm.node((c + dx, 0.0), tags)
+            signals = dx == _X_CROSS and layout.signalised(k)
+            tags = {"highway": "traffic_signals"} if signals else {}
+            fixed[c + dx] = osm.node((c + dx, 0.0), tags)
         # unsignalised crossings only: a crossing=traffic_signals node would make netconvert
         # build a traffic light that the map (highway=traffic_signals) does not know about
-        crossings_main.append(
-            (c + _X_CROSS_WALK, {"highway": "crossing", "crossing": "uncontrolled"})
-        )
-        crossings_main.append((c + _X_ZEBRA, {"highway": "crossing", "crossing": "zebra"}))
-    for x, tags in crossings_main:
-        main_junctions[x] = osm.node((x, 0.0), tags)
-    west_end = osm.node((x_west, 0.0))
-    east_end = osm.node((x_east, 0.0))
-    main_junctions[x_west] = west_end
-    main_junctions[x_east] = east_end
-    zone_edges = [c + s * VILLAGE_HALF_LENGTH_M for c in centres_x for s in (-1.0, 1.0)]
-    breakpoints = sorted({x_west, x_east, *zone_edges, *main_junctions})
-    intervals = _winding_road_nodes(osm, main_winding, lambda x: 0.0, breakpoints, main_junctions)
+        crossings.append((c + _X_CROSS_WALK, {"highway": "crossing", "crossing": "uncontrolled"}))
+        crossings.append((c + _X_ZEBRA, {"highway": "crossing", "crossing": "zebra"}))
+    for x, tags in crossings:
+        fixed[x] = osm.node((x, 0.0), tags)
+    fixed[layout.x_west] = osm.node((layout.x_west, 0.0))
+    fixed[layout.x_east] = osm.node((layout.x_east, 0.0))
+    return fixed, [x for x, _ in crossings]
 
-    def village_of(x: float) -> int | None:
-        for k, c in enumerate(centres_x):
-            if c - VILLAGE_HALF_LENGTH_M - 1e-6 <= x < c + VILLAGE_HALF_LENGTH_M - 1e-6:
-                return k
-        return None
 
-    # merge consecutive intervals of the same class into ways
+def _group_by_village(
+    intervals: Sequence[tuple[float, list[int]]], layout: _Layout
+) -> list[tuple[int | None, list[int]]]:
+    """Merge consecutive road intervals in the same village (or countryside) into one way."""
     groups: list[tuple[int | None, list[int]]] = []
     for x0, refs in intervals:
-        k = village_of(x0)
+        k = layout.village_at(x0)
         if groups and groups[-1][0] == k:
             groups[-1][1].extend(refs[1:])
         else:
             groups.append((k, list(refs)))
-    for k, refs in groups:
+    return groups
+
+
+def _add_main_road(osm: _OsmData, layout: _Layout, winding: _Winding) -> dict[float, int]:
+    """The main road west to east through the villages, with its crossings; returns its
+    fixed nodes by x (the village streets and the return road join there)."""
+    fixed, crossings_x = _main_road_fixed_nodes(osm, layout)
+    zone_edges = [c + s * VILLAGE_HALF_LENGTH_M for c in layout.centres_x for s in (-1.0, 1.0)]
+    breakpoints = sorted({layout.x_west, layout.x_east, *zone_edges, *fixed})
+    intervals = _winding_road_nodes(osm, winding, lambda x: 0.0, breakpoints, fixed)
+    for k, refs in _group_by_village(intervals, layout):
         if k is None:
             osm.way(refs, _way_tags("secondary", 80, "Maantie", "no"))
         else:
             osm.way(refs, _way_tags("secondary", 50, f"Kylätie {k + 1}", "both"))
+    for x in crossings_x:
+        _footway_crossing(osm, fixed[x], (0.0, 1.0), {})
+    return fixed
 
-    for x, _ in crossings_main:
-        _footway_crossing(osm, main_junctions[x], (0.0, 1.0), {})
 
-    # --- return road (south), with half circles at both ends ---------------------------------
+def _return_road_y(layout: _Layout, winding: _Winding) -> Callable[[float], float]:
+    """The return road's lateral position y(x), south of the main road."""
+
     def return_y(x: float) -> float:
-        return -return_offset_m + return_winding.offset(x)
+        return -layout.return_offset_m + winding.offset(x)
 
-    east_arc = _arc((x_east, -loop_radius_m), loop_radius_m, math.pi / 2, -math.pi / 2)
-    west_arc = _arc((x_west, -loop_radius_m), loop_radius_m, 3 * math.pi / 2, math.pi / 2)
+    return return_y
+
+
+def _add_return_road(
+    osm: _OsmData,
+    layout: _Layout,
+    winding: _Winding,
+    main_fixed: dict[float, int],
+) -> dict[float, int]:
+    """The return road east to west with the half circles from and to the main road's ends,
+    one way between consecutive link junctions; returns the link junction nodes by x."""
+    return_y = _return_road_y(layout, winding)
+    radius_m = layout.loop_radius_m
+    east_end, west_end = main_fixed[layout.x_east], main_fixed[layout.x_west]
+    east_arc = _arc((layout.x_east, -radius_m), radius_m, math.pi / 2, -math.pi / 2)
+    west_arc = _arc((layout.x_west, -radius_m), radius_m, 3 * math.pi / 2, math.pi / 2)
     east_bottom = osm.node(east_arc[-1])
     west_bottom = osm.node(west_arc[0])
     east_refs = _road_path(osm, east_arc, {0: east_end, len(east_arc) - 1: east_bottom})
-    link_nodes = {x: osm.node((x, return_y(x))) for x in link_x}
-    ret_junctions = {x_east: east_bottom, x_west: west_bottom, **link_nodes}
-    ret_breaks = sorted(ret_junctions, reverse=True)
-    ret_intervals = _winding_road_nodes(osm, return_winding, return_y, ret_breaks, ret_junctions)
+    link_nodes = {x: osm.node((x, return_y(x))) for x in layout.link_x}
+    junctions = {layout.x_east: east_bottom, layout.x_west: west_bottom, **link_nodes}
+    breaks = sorted(junctions, reverse=True)
+    intervals = _winding_road_nodes(osm, winding, return_y, breaks, junctions)
     west_refs = _road_path(osm, west_arc, {0: west_bottom, len(west_arc) - 1: west_end})
-    ret_ways: list[list[int]] = [[]]
-    for x0, refs in ret_intervals:
-        ret_ways[-1].extend(refs if not ret_ways[-1] else refs[1:])
-        end_x = ret_breaks[ret_breaks.index(x0) + 1]
+    ways: list[list[int]] = [[]]
+    for x0, refs in intervals:
+        ways[-1].extend(refs if not ways[-1] else refs[1:])
+        end_x = breaks[breaks.index(x0) + 1]
         if end_x in link_nodes:
-            ret_ways.append([])
-    ret_ways[0] = east_refs + ret_ways[0][1:]
-    ret_ways[-1] = ret_ways[-1] + west_refs[1:]
-    for i, refs in enumerate(ret_ways):
+            ways.append([])
+    ways[0] = east_refs + ways[0][1:]
+    ways[-1] = ways[-1] + west_refs[1:]
+    for i, refs in enumerate(ways):
         osm.way(refs, _way_tags("tertiary", 80, f"Metsätie {i + 1}", "no"))
+    return link_nodes
 
-    # --- village streets -------------------------------------------------------------------
-    house_streets: list[tuple[Point, Point]] = []
-    avoid: list[Point] = []
-    for k, c in enumerate(centres_x):
-        j_cross = main_junctions[c + _X_CROSS]
-        j_loop = main_junctions[c + _X_LOOP]
-        j_north = main_junctions[c + _X_NORTH]
-        xa = c + _X_CROSS
-        back_a = osm.node((xa, _Y_BACK))
-        back_b = osm.node((c + _X_NORTH, _Y_BACK))
-        loop_a = osm.node((xa, _Y_LOOP))
-        south_end = osm.node((xa, _Y_SOUTH_END))
-        res = "residential"
-        minor_gw = () if signalised[k] else (0,)
-        street_crossing = osm.node((xa, 40.0))
-        _street(
-            osm,
-            [((xa, 0.0), j_cross), ((xa, 40.0), street_crossing), ((xa, _Y_BACK), back_a)],
-            _way_tags(res, 50, f"Koulutie {k + 1}", "both"),
-            give_way_near=minor_gw,
-        )
-        _footway_crossing(
-            osm, street_crossing, (1.0, 0.0), {"highway": "crossing", "crossing": "zebra"}
-        )
-        _street(
-            osm,
-            [((xa, 0.0), j_cross), ((xa, _Y_LOOP), loop_a), ((xa, _Y_SOUTH_END), south_end)],
-            _way_tags(res, 50, f"Koulutie {k + 1}", "both"),
-            give_way_near=minor_gw,
-        )
-        _street(
-            osm,
-            [((c + _X_NORTH, 0.0), j_north), ((c + _X_NORTH, _Y_BACK), back_b)],
-            _way_tags(res, 50, f"Myllytie {k + 1}", "both"),
-            give_way_near=(0,),
-        )
-        _street(
-            osm,
-            [
-                ((c - VILLAGE_HALF_LENGTH_M, _Y_BACK), None),
-                ((xa, _Y_BACK), back_a),
-                ((c + _X_NORTH, _Y_BACK), back_b),
-                ((c + VILLAGE_HALF_LENGTH_M - 40.0, _Y_BACK), None),
-            ],
-            _way_tags(res, 50, f"Takatie {k + 1}", "both"),
-        )
-        loop_tags = _way_tags(res, 50, f"Kujatie {k + 1}", "both")
-        loop_gw: tuple[int, ...] = (0, 2)
-        if k == 0:  # the one one-way street: leaves the main road, so no give-way there
-            loop_tags["oneway"] = "yes"
-            loop_gw = (2,)
-        _street(
-            osm,
-            [((c + _X_LOOP, 0.0), j_loop), ((c + _X_LOOP, _Y_LOOP), None), ((xa, _Y_LOOP), loop_a)],
-            loop_tags,
-            give_way_near=loop_gw,
-        )
-        if linked[k]:
-            link_node = link_nodes[xa]
-            _street(
-                osm,
-                [((xa, _Y_SOUTH_END), south_end), (osm.xy(link_node), link_node)],
-                _way_tags("tertiary", 60, f"Kylän raitti {k + 1}", "no"),
-                give_way_near=(1,),
-            )
-        house_streets += [
-            ((c - VILLAGE_HALF_LENGTH_M, 0.0), (c + VILLAGE_HALF_LENGTH_M, 0.0)),
-            ((xa, _Y_SOUTH_END), (xa, _Y_BACK)),
-            ((c + _X_NORTH, 0.0), (c + _X_NORTH, _Y_BACK)),
-            ((c - VILLAGE_HALF_LENGTH_M, _Y_BACK), (c + VILLAGE_HALF_LENGTH_M - 40.0, _Y_BACK)),
-            ((c + _X_LOOP, 0.0), (c + _X_LOOP, _Y_LOOP)),
-            ((c + _X_LOOP, _Y_LOOP), (xa, _Y_LOOP)),
-        ]
-        avoid += [(c + dx, 0.0) for dx in (_X_CROSS, _X_LOOP, _X_NORTH, _X_CROSS_WALK, _X_ZEBRA)]
-        avoid += [(xa, 40.0), (xa, _Y_BACK), (c + _X_NORTH, _Y_BACK), (xa, _Y_LOOP)]
 
-    _add_buildings(osm, rng, house_streets, avoid)
-
-    # --- landuse along the countryside stretches ---------------------------------------------
-    def main_y(x: float) -> float:
-        return main_winding.offset(x)
-
-    free: list[tuple[float, float]] = []
-    edges_x = (
-        [x_west]
-        + [
-            v
-            for c in centres_x
-            for v in (c - VILLAGE_HALF_LENGTH_M - 60.0, c + VILLAGE_HALF_LENGTH_M + 60.0)
-        ]
-        + [x_east]
+def _add_village_streets(
+    osm: _OsmData,
+    layout: _Layout,
+    k: int,
+    main_fixed: dict[float, int],
+    link_nodes: dict[float, int],
+) -> None:
+    """Village ``k``'s side streets: the cross street (with a zebra), the street to the back
+    street, the back street, the loop street and, for linked villages, the link south."""
+    c = layout.centres_x[k]
+    j_cross = main_fixed[c + _X_CROSS]
+    j_loop = main_fixed[c + _X_LOOP]
+    j_north = main_fixed[c + _X_NORTH]
+    xa = c + _X_CROSS
+    back_a = osm.node((xa, _Y_BACK))
+    back_b = osm.node((c + _X_NORTH, _Y_BACK))
+    loop_a = osm.node((xa, _Y_LOOP))
+    south_end = osm.node((xa, _Y_SOUTH_END))
+    res = "residential"
+    minor_gw = () if layout.signalised(k) else (0,)
+    street_crossing = osm.node((xa, 40.0))
+    _street(
+        osm,
+        [((xa, 0.0), j_cross), ((xa, 40.0), street_crossing), ((xa, _Y_BACK), back_a)],
+        _way_tags(res, 50, f"Koulutie {k + 1}", "both"),
+        give_way_near=minor_gw,
     )
-    for a, b in zip(edges_x[0::2], edges_x[1::2], strict=True):
-        if b - a > 200.0:
-            free.append((a, b))
-    between_m = return_offset_m - 2.2 * winding_amplitude_m - 60.0
+    _footway_crossing(
+        osm, street_crossing, (1.0, 0.0), {"highway": "crossing", "crossing": "zebra"}
+    )
+    _street(
+        osm,
+        [((xa, 0.0), j_cross), ((xa, _Y_LOOP), loop_a), ((xa, _Y_SOUTH_END), south_end)],
+        _way_tags(res, 50, f"Koulutie {k + 1}", "both"),
+        give_way_near=minor_gw,
+    )
+    _street(
+        osm,
+        [((c + _X_NORTH, 0.0), j_north), ((c + _X_NORTH, _Y_BACK), back_b)],
+        _way_tags(res, 50, f"Myllytie {k + 1}", "both"),
+        give_way_near=(0,),
+    )
+    _street(
+        osm,
+        [
+            ((c - VILLAGE_HALF_LENGTH_M, _Y_BACK), None),
+            ((xa, _Y_BACK), back_a),
+            ((c + _X_NORTH, _Y_BACK), back_b),
+            ((c + VILLAGE_HALF_LENGTH_M - 40.0, _Y_BACK), None),
+        ],
+        _way_tags(res, 50, f"Takatie {k + 1}", "both"),
+    )
+    loop_tags = _way_tags(res, 50, f"Kujatie {k + 1}", "both")
+    loop_gw: tuple[int, ...] = (0, 2)
+    if k == 0:  # the one one-way street: leaves the main road, so no give-way there
+        loop_tags["oneway"] = "yes"
+        loop_gw = (2,)
+    _street(
+        osm,
+        [((c + _X_LOOP, 0.0), j_loop), ((c + _X_LOOP, _Y_LOOP), None), ((xa, _Y_LOOP), loop_a)],
+        loop_tags,
+        give_way_near=loop_gw,
+    )
+    if layout.linked(k):
+        link_node = link_nodes[xa]
+        _street(
+            osm,
+            [((xa, _Y_SOUTH_END), south_end), (osm.xy(link_node), link_node)],
+            _way_tags("tertiary", 60, f"Kylän raitti {k + 1}", "no"),
+            give_way_near=(1,),
+        )
+
+
+def _village_house_streets(c: float) -> list[Segment]:
+    """The street segments of the village centred at ``c`` that houses line."""
+    xa = c + _X_CROSS
+    return [
+        ((c - VILLAGE_HALF_LENGTH_M, 0.0), (c + VILLAGE_HALF_LENGTH_M, 0.0)),
+        ((xa, _Y_SOUTH_END), (xa, _Y_BACK)),
+        ((c + _X_NORTH, 0.0), (c + _X_NORTH, _Y_BACK)),
+        ((c - VILLAGE_HALF_LENGTH_M, _Y_BACK), (c + VILLAGE_HALF_LENGTH_M - 40.0, _Y_BACK)),
+        ((c + _X_LOOP, 0.0), (c + _X_LOOP, _Y_LOOP)),
+        ((c + _X_LOOP, _Y_LOOP), (xa, _Y_LOOP)),
+    ]
+
+
+def _village_keep_clear(c: float) -> list[Point]:
+    """Junctions and crossings of the village centred at ``c``, which houses keep clear of."""
+    xa = c + _X_CROSS
+    points = [(c + dx, 0.0) for dx in (_X_CROSS, _X_LOOP, _X_NORTH, _X_CROSS_WALK, _X_ZEBRA)]
+    return [*points, (xa, 40.0), (xa, _Y_BACK), (c + _X_NORTH, _Y_BACK), (xa, _Y_LOOP)]
+
+
+def _long_stretches(cuts: Sequence[float]) -> list[tuple[float, float]]:
+    """The intervals (cuts[0], cuts[1]), (cuts[2], cuts[3]), ... longer than 200 m."""
+    return [(a, b) for a, b in zip(cuts[0::2], cuts[1::2], strict=True) if b - a > 200.0]
+
+
+def _add_countryside_landuse(
+    osm: _OsmData,
+    rng: random.Random,
+    layout: _Layout,
+    main_y: Callable[[float], float],
+    return_y: Callable[[float], float],
+) -> None:
+    """Forest and meadow along both roads outside the villages and away from the links; the
+    patches between the two roads are kept shallow enough not to overlap."""
+    village_cuts = [
+        v
+        for c in layout.centres_x
+        for v in (c - VILLAGE_HALF_LENGTH_M - 60.0, c + VILLAGE_HALF_LENGTH_M + 60.0)
+    ]
+    free = _long_stretches([layout.x_west, *village_cuts, layout.x_east])
+    between_m = layout.return_offset_m - 2.2 * layout.winding_amplitude_m - 60.0
     depth_cap_m = max(60.0, min(300.0, between_m / 2.0 - 40.0))
     _add_landuse(osm, rng, main_y, free, +1.0, 300.0)
     _add_landuse(osm, rng, main_y, free, -1.0, depth_cap_m)
-    ret_free: list[tuple[float, float]] = []
-    cuts = [x_west + 100.0] + [v for x in link_x for v in (x - 60.0, x + 60.0)] + [x_east - 100.0]
-    for a, b in zip(cuts[0::2], cuts[1::2], strict=True):
-        if b - a > 200.0:
-            ret_free.append((a, b))
+    link_cuts = [v for x in layout.link_x for v in (x - 60.0, x + 60.0)]
+    ret_free = _long_stretches([layout.x_west + 100.0, *link_cuts, layout.x_east - 100.0])
     _add_landuse(osm, rng, return_y, ret_free, -1.0, 300.0)
     _add_landuse(osm, rng, return_y, ret_free, +1.0, depth_cap_m)
 
+
+def write_countryside_osm(
+    path: str | os.PathLike[str],
+    *,
+    seed: int,
+    villages: int,
+    village_spacing_m: float,
+    winding_amplitude_m: float,
+    winding_wavelength_m: float,
+) -> Path:
+    """Write the seeded countryside to ``path`` (OSM XML, atomically) and return the path.
+
+    The steps run in a fixed order (node and way ids are sequential, random draws shared),
+    so the file is byte-identical for a seed."""
+    _check_parameters(villages, village_spacing_m, winding_amplitude_m, winding_wavelength_m)
+    path = Path(path)
+    rng = random.Random(seed)
+    osm = _OsmData()
+    layout = _Layout.plan(villages, village_spacing_m, winding_amplitude_m)
+    main_winding = _draw_winding(
+        rng, winding_amplitude_m, winding_wavelength_m, (0.95, 1.1), layout.main_quiet()
+    )
+    return_winding = _draw_winding(
+        rng, winding_amplitude_m, winding_wavelength_m, (1.0, 1.25), layout.return_quiet()
+    )
+    main_fixed = _add_main_road(osm, layout, main_winding)
+    link_nodes = _add_return_road(osm, layout, return_winding, main_fixed)
+    house_streets: list[Segment] = []
+    keep_clear: list[Point] = []
+    for k, c in enumerate(layout.centres_x):
+        _add_village_streets(osm, layout, k, main_fixed, link_nodes)
+        house_streets += _village_house_streets(c)
+        keep_clear += _village_keep_clear(c)
+    _add_buildings(osm, rng, house_streets, keep_clear)
+    _add_countryside_landuse(
+        osm, rng, layout, main_winding.offset, _return_road_y(layout, return_winding)
+    )
     _write_xml(osm, path)
     return path

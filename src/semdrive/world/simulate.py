@@ -39,7 +39,7 @@ from semdrive.world.ground_truth import (
 )
 from semdrive.world.network import net_to_lonlat
 from semdrive.world.osm_sources import MapSource, prepare_map
-from semdrive.world.path import smooth_path
+from semdrive.world.path import SmoothPath, smooth_path
 from semdrive.world.probes import free_flow_table
 from semdrive.world.state import WorldFrame
 from semdrive.world.traffic import count_red_light_crossings, edge_data_path, simulate_route
@@ -82,56 +82,79 @@ def _frames_to_table(frames: list[WorldFrame]) -> pd.DataFrame:
     )
 
 
-def simulate_one_route(job: RouteJob) -> dict[str, Any]:
-    """Simulate, sense, render and write one route; return its summary figures."""
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    world, route = job.world, job.route
-    sensors = world["sensors"]
-    seed_seq = np.random.SeedSequence([int(world["seed"]), job.index])
-    sensor_rng, render_rng, light_rng = (np.random.default_rng(s) for s in seed_seq.spawn(3))
-    sumo_seed = int(seed_seq.generate_state(1)[0] % 2**31)
+@dataclass(frozen=True)
+class _RouteRandomness:
+    """The independent random streams of one route, derived from the world seed and the
+    route's index alone, so a route comes out the same in any process and order."""
 
-    started = time.perf_counter()
-    frames = list(simulate_route(job.map_source, route, world, sumo_seed))
-    if not frames:
-        raise RuntimeError(f"route {route['name']}: the simulation produced no frames")
-    simulated = time.perf_counter()
+    sensor: np.random.Generator  # CAN steering, CAN speed, then GPS
+    render: np.random.Generator  # per-frame camera noise
+    lighting: np.random.Generator  # per-chapter photometric settings
+    sumo_seed: int
 
-    table = _frames_to_table(frames)
-    # the driven path: SUMO's lane path smoothed as a driver drives it (semdrive.world.path);
-    # camera, CAN and ground truth all see this one path
+    @classmethod
+    def for_route(cls, world_seed: int, index: int) -> _RouteRandomness:
+        seed_seq = np.random.SeedSequence([world_seed, index])
+        sensor, render, lighting = (np.random.default_rng(s) for s in seed_seq.spawn(3))
+        return cls(sensor, render, lighting, int(seed_seq.generate_state(1)[0] % 2**31))
+
+
+def _label_junction_ways(
+    table: pd.DataFrame,
+    osm_path: Path,
+    lat: np.ndarray,
+    lon: np.ndarray,
+    heading_rad: np.ndarray,
+) -> None:
+    """SUMO names no OSM way inside a junction: label those frames' ways by geometry."""
+    on_junction = table["true_osm_way_id"].isna().to_numpy()
+    if not on_junction.any():
+        return
+    ways = junction_ways(
+        RoadMap.from_osm(osm_path), lat[on_junction], lon[on_junction], heading_rad[on_junction]
+    )
+    labelled = table["true_osm_way_id"].to_numpy(dtype=object)
+    labelled[on_junction] = [w if w >= 0 else pd.NA for w in ways]
+    table["true_osm_way_id"] = pd.array(labelled, dtype="Int64")
+
+
+def _drive_path(job: RouteJob, table: pd.DataFrame) -> SmoothPath:
+    """SUMO's lane path smoothed as a driver drives it (semdrive.world.path); it replaces the
+    table's positions, so camera, CAN and ground truth all see this one path."""
     path = smooth_path(
         table.x.to_numpy(),
         table.y.to_numpy(),
         table.sumo_heading_rad.to_numpy(),
-        float(sensors["rate_hz"]),
-        HumanDriving.from_config(world.get("human_driving")).path,
+        float(job.world["sensors"]["rate_hz"]),
+        HumanDriving.from_config(job.world.get("human_driving")).path,
     )
     table["x"], table["y"] = path.x, path.y
     lon, lat = net_to_lonlat(job.map_source.net_path)(path.x, path.y)
     table["true_latitude"], table["true_longitude"] = lat, lon
-    on_junction = table["true_osm_way_id"].isna().to_numpy()
-    if on_junction.any():  # SUMO names no OSM way inside a junction: label by geometry
-        ways = junction_ways(
-            RoadMap.from_osm(job.map_source.osm_path),
-            lat[on_junction],
-            lon[on_junction],
-            path.heading_rad[on_junction],
-        )
-        labelled = table["true_osm_way_id"].to_numpy(dtype=object)
-        labelled[on_junction] = [w if w >= 0 else pd.NA for w in ways]
-        table["true_osm_way_id"] = pd.array(labelled, dtype="Int64")
+    _label_junction_ways(table, job.map_source.osm_path, lat, lon, path.heading_rad)
+    return path
+
+
+def _add_sensor_columns(
+    table: pd.DataFrame,
+    path: SmoothPath,
+    sensors: dict[str, Any],
+    osm_path: Path,
+    rng: np.random.Generator,
+) -> None:
+    """Add CAN, GPS and ground-truth columns to the route's table, in the recording's
+    column order (``rng`` draws CAN steering, CAN speed, then GPS)."""
     can_cfg = CanConfig(**sensors["can"])
-    steering = steering_wheel_angle_deg(path.curvature_1pm, can_cfg, sensors["rate_hz"], sensor_rng)
-    speed_kmh = can_speed_kmh(table.speed_mps.to_numpy(), can_cfg, sensor_rng)
+    steering = steering_wheel_angle_deg(path.curvature_1pm, can_cfg, sensors["rate_hz"], rng)
+    speed_kmh = can_speed_kmh(table.speed_mps.to_numpy(), can_cfg, rng)
     gps = simulate_gps(
         table.time.to_numpy(),
         table.true_latitude.to_numpy(),
         table.true_longitude.to_numpy(),
         GpsConfig(**sensors["gps"]),
-        sensor_rng,
+        rng,
     )
-    features: OsmPointFeatures = read_point_features(job.map_source.osm_path)
+    features: OsmPointFeatures = read_point_features(osm_path)
     distances = distances_along_path(
         table.true_latitude.to_numpy(), table.true_longitude.to_numpy(), path.distance_m, features
     )
@@ -153,58 +176,113 @@ def simulate_one_route(job: RouteJob) -> dict[str, Any]:
     table["canSteering"] = steering
     table["canSpeed"] = speed_kmh
 
-    with job.scene_path.open("rb") as handle:
+
+def _load_renderer(scene_path: Path, camera_cfg: dict[str, Any]) -> CameraRenderer:
+    """The camera for a map, from the static scene built once per map (see _scene_file)."""
+    with scene_path.open("rb") as handle:
         scene: StaticScene = pickle.load(handle)
-    camera_cfg = sensors["camera"]
-    renderer = CameraRenderer.from_config(scene, camera_cfg)
+    return CameraRenderer.from_config(scene, camera_cfg)
+
+
+def _render_frames(
+    writer: RouteWriter,
+    renderer: CameraRenderer,
+    frames: list[WorldFrame],
+    table: pd.DataFrame,
+    path: SmoothPath,
+    lighting: dict[int, dict[str, float]],
+    rng: np.random.Generator,
+) -> tuple[list[str], list[str], float]:
+    """Render and write every frame along the driven path; return the camera and label
+    image paths and the seconds spent rendering."""
+    render_s = 0.0
+    cameras: list[str] = []
+    labels: list[str] = []
+    for i, frame in enumerate(frames):
+        t0 = time.perf_counter()
+        rgb, label = renderer.render(
+            float(path.x[i]),
+            float(path.y[i]),
+            float(path.heading_rad[i]),
+            frame.agents,
+            frame.signal_states,
+            photometric=lighting[frame.chapter],
+            rng=rng,
+        )
+        render_s += time.perf_counter() - t0
+        camera_path, label_path = writer.write_frame(
+            frame.chapter, int(table.frame.iat[i]), rgb, label
+        )
+        cameras.append(camera_path)
+        labels.append(label_path)
+    return cameras, labels, render_s
+
+
+def _route_info(
+    job: RouteJob, table: pd.DataFrame, chapters: list[Any], sumo_seed: int
+) -> dict[str, Any]:
+    """The route's description (``route.json``)."""
+    return {
+        "route": job.route["name"],
+        "map": job.route["map"],
+        "map_file": f"../{job.maps_root.name}/{job.map_source.osm_path.name}",
+        "duration_s": float(table.time.iloc[-1] - table.time.iloc[0] + 0.1),
+        "frames": len(table),
+        "chapters": {
+            str(c): str(table.driver_profile[table.chapter == c].iloc[0]) for c in chapters
+        },
+        "seed": int(job.world["seed"]),
+        "sumo_seed": sumo_seed,
+        "camera": job.world["sensors"]["camera"],
+    }
+
+
+def _render_and_write(
+    job: RouteJob,
+    frames: list[WorldFrame],
+    table: pd.DataFrame,
+    path: SmoothPath,
+    rngs: _RouteRandomness,
+) -> float:
+    """Render the route's camera, write its recording folder; return the rendering seconds."""
+    camera_cfg = job.world["sensors"]["camera"]
+    renderer = _load_renderer(job.scene_path, camera_cfg)
     chapters = sorted(table.chapter.unique())
     jitter = float(camera_cfg["photometric_jitter"])
-    lighting = {int(c): sample_photometric(light_rng, jitter) for c in chapters}
-
-    render_s = 0.0
-    cameras, labels = [], []
+    lighting = {int(c): sample_photometric(rngs.lighting, jitter) for c in chapters}
     jpeg_quality = int(camera_cfg["jpeg_quality"])
-    with RouteWriter(job.recordings_root, route["name"], jpeg_quality=jpeg_quality) as writer:
-        for i, frame in enumerate(frames):
-            t0 = time.perf_counter()
-            rgb, label = renderer.render(
-                float(path.x[i]),
-                float(path.y[i]),
-                float(path.heading_rad[i]),
-                frame.agents,
-                frame.signal_states,
-                photometric=lighting[frame.chapter],
-                rng=render_rng,
-            )
-            render_s += time.perf_counter() - t0
-            camera_path, label_path = writer.write_frame(
-                frame.chapter, int(table.frame.iat[i]), rgb, label
-            )
-            cameras.append(camera_path)
-            labels.append(label_path)
+    with RouteWriter(job.recordings_root, job.route["name"], jpeg_quality=jpeg_quality) as writer:
+        cameras, labels, render_s = _render_frames(
+            writer, renderer, frames, table, path, lighting, rngs.render
+        )
         table["cameraFront"] = cameras
         table["cameraFrontLabel"] = labels
-        map_file = job.map_source.osm_path
-        info = {
-            "route": route["name"],
-            "map": route["map"],
-            "map_file": f"../{job.maps_root.name}/{map_file.name}",
-            "duration_s": float(table.time.iloc[-1] - table.time.iloc[0] + 0.1),
-            "frames": len(table),
-            "chapters": {
-                str(c): str(table.driver_profile[table.chapter == c].iloc[0]) for c in chapters
-            },
-            "seed": int(world["seed"]),
-            "sumo_seed": sumo_seed,
-            "camera": sensors["camera"],
-        }
-        writer.write_tables(table, table, info)
+        writer.write_tables(table, table, _route_info(job, table, chapters, rngs.sumo_seed))
+    return render_s
+
+
+def simulate_one_route(job: RouteJob) -> dict[str, Any]:
+    """Simulate, sense, render and write one route; return its summary figures."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    world, route = job.world, job.route
+    rngs = _RouteRandomness.for_route(int(world["seed"]), job.index)
+
+    started = time.perf_counter()
+    frames = list(simulate_route(job.map_source, route, world, rngs.sumo_seed))
+    if not frames:
+        raise RuntimeError(f"route {route['name']}: the simulation produced no frames")
+    simulated = time.perf_counter()
+
+    table = _frames_to_table(frames)
+    path = _drive_path(job, table)
+    _add_sensor_columns(table, path, world["sensors"], job.map_source.osm_path, rngs.sensor)
+    render_s = _render_and_write(job, frames, table, path, rngs)
     finished = time.perf_counter()
     return {
         "route": route["name"],
         "map": route["map"],
         "frames": len(table),
-        "hours": len(table) / sensors["rate_hz"] / 3600.0,
+        "hours": len(table) / world["sensors"]["rate_hz"] / 3600.0,
         "red_light_crossings": count_red_light_crossings(frames),
         "simulation_s": simulated - started,
         "render_s": render_s,
