@@ -10,15 +10,12 @@ import pandas as pd
 import pytest
 from scipy.sparse.csgraph import dijkstra
 
-from semdrive.maps.matching import (
-    MapMatcher,
-    MatcherConfig,
-    MatchStatus,
-    Ubodt,
-    distinct_fix_rows,
-)
+from semdrive.maps.match_result import MatchStatus
+from semdrive.maps.matching import MapMatcher, MatcherConfig
+from semdrive.maps.observations import distinct_fix_rows
 from semdrive.maps.roadmap import RoadMap
 from semdrive.maps.trace_csv import match_csv
+from semdrive.maps.ubodt import Ubodt
 from test_roadmap import ORIGIN, OsmBuilder, one_way_block, t_junction
 
 

@@ -14,11 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from semdrive.maps.roadmap import (
-    LocalProjection,
+from semdrive.maps.roadmap import LocalProjection, RoadMap
+from semdrive.maps.roadmap_build import (
     MaxspeedSource,
     NoDrivableRoadsError,
-    RoadMap,
     parse_maxspeed,
     parse_oneway,
 )

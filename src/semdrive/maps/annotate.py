@@ -39,12 +39,8 @@ from semdrive.maps.features import (
     format_heading_list,
     read_roundabout_way_ids,
 )
-from semdrive.maps.matching import (
-    MapMatcher,
-    MatcherConfig,
-    MatchResult,
-    RowMatch,
-)
+from semdrive.maps.match_result import MatchResult, RowMatch
+from semdrive.maps.matching import MapMatcher, MatcherConfig
 from semdrive.maps.render import (
     HERE_STYLE,
     TOMTOM_STYLE,

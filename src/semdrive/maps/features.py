@@ -78,7 +78,8 @@ import numpy as np
 import pandas as pd
 import shapely
 
-from semdrive.maps.roadmap import DRIVABLE_HIGHWAYS, RoadMap
+from semdrive.maps.roadmap import RoadMap
+from semdrive.maps.roadmap_build import DRIVABLE_HIGHWAYS
 from semdrive.maps.route import (
     RoutePath,
     RouteTrack,

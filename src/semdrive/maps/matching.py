@@ -13,11 +13,11 @@ The model is Newson & Krumm (2009), "Hidden Markov map matching through noise an
   onto the edge just before across a node) is a *negative* route distance: standing still stays
   cheap, wrong-way driving does not. Turning onto the reverse edge costs ``uturn_penalty``
   except at a dead end.
-* **Route distances** come from an upper-bounded origin-destination table (:class:`Ubodt`, the
-  idea of FMM, Yang & Gidofalvi 2018): bounded Dijkstra from every node once, stored in an
-  open-addressing hash table that is probed for all candidate pairs of a trace at once (numpy,
-  no per-pair Python). Steps whose plausible route is longer than the table's bound (time gaps)
-  fall back to a bounded Dijkstra from just their source nodes.
+* **Route distances** come from an upper-bounded origin-destination table
+  (:class:`~semdrive.maps.ubodt.Ubodt`, the idea of FMM, Yang & Gidofalvi 2018): bounded Dijkstra
+  from every node once, stored in an open-addressing hash table that is probed for all candidate
+  pairs of a trace at once (numpy, no per-pair Python). Steps whose plausible route is longer than
+  the table's bound (time gaps) fall back to a bounded Dijkstra from just their source nodes.
 * **Viterbi** decoding with two robustness additions: an observation may be *skipped* as an
   outlier (up to ``max_skip`` in a row, ``outlier_penalty`` nats each; its position is then
   interpolated along the route), and the chain may *break* and restart (``break_penalty`` nats),
@@ -36,36 +36,34 @@ Costs are negative log-likelihoods (nats). All positions are in the road map's m
 Use :class:`MapMatcher` (``match`` for fixes, ``match_held_fixes`` for 10 Hz rows that hold the
 last 1 Hz fix), or :func:`semdrive.maps.trace_csv.match_csv` for the ``semdrive match`` CSV
 contract.
+
+This module holds the model (:class:`MatcherConfig`, :class:`MapMatcher`); its parts live apart:
+the result types in :mod:`semdrive.maps.match_result`, the shortest-path table in
+:mod:`semdrive.maps.ubodt`, observations and the standing-car detector in
+:mod:`semdrive.maps.observations`, the Viterbi recursion in :mod:`semdrive.maps.viterbi` and the
+along-route smoother in :mod:`semdrive.maps.route_smoothing`.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, field, replace
-from enum import IntEnum
+from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solveh_banded
-from scipy.optimize import isotonic_regression
 from scipy.sparse.csgraph import dijkstra
 
+from semdrive.maps.match_result import MatchResult, MatchStatus, Route, RowMatch, increasing_mask
+from semdrive.maps.observations import (
+    Observations,
+    detect_stationary,
+    distinct_fix_rows,
+    noise_estimate,
+)
 from semdrive.maps.roadmap import EdgeCandidates, RoadMap
-
-_EMPTY_KEY = np.int64(-1)
-_HASH_MULT_INT = 0x9E3779B97F4A7C15
-_HASH_MULT = np.uint64(_HASH_MULT_INT)
-_MASK64 = (1 << 64) - 1
-
-
-class MatchStatus(IntEnum):
-    """What the matcher made of one input fix or row."""
-
-    MATCHED = 0  # decoded by Viterbi onto one of its (or its standing group's) candidates
-    INTERPOLATED = 1  # inside a matched chain, but skipped as an outlier or without candidates:
-    #                   its position is interpolated along the route by time
-    UNMATCHED = 2  # outside every chain (off the map, or an isolated fix with no usable route)
-    INVALID = 3  # NaN/inf time or coordinates, or a time not after the previous valid time
+from semdrive.maps.route_smoothing import route_anchors
+from semdrive.maps.ubodt import Ubodt
+from semdrive.maps.viterbi import viterbi_backtrack, viterbi_forward
 
 
 @dataclass(frozen=True)
@@ -105,319 +103,13 @@ class MatcherConfig:
             raise ValueError("MatcherConfig needs max_candidates >= 1 and max_skip >= 0")
 
 
-# ---------------------------------------------------------------------- shortest-path table
-class Ubodt:
-    """Upper-bounded origin-destination table: every node pair whose shortest path is <= delta.
-
-    Built once per road map by bounded Dijkstra from every node (scipy, in chunks). Entries live in
-    an open-addressing hash table keyed by ``src * n_nodes + dst`` holding the distance (m) and the
-    predecessor of ``dst`` on the path (to rebuild routes). Lookups are vectorised.
-    """
-
-    def __init__(self, road_map: RoadMap, delta_m: float) -> None:
-        self.n_nodes = road_map.n_nodes
-        self.delta_m = float(delta_m)
-        graph = road_map.graph
-        # scipy returns dense (sources x nodes) rows: about 16 MB of them at a time
-        chunk_nodes = max(1, min(512, 1_000_000 // max(self.n_nodes, 1)))
-        keys_l, dist_l, pred_l = [], [], []
-        for lo in range(0, self.n_nodes, chunk_nodes):
-            src = np.arange(lo, min(lo + chunk_nodes, self.n_nodes))
-            d, p = dijkstra(
-                graph, directed=True, indices=src, limit=self.delta_m, return_predecessors=True
-            )
-            r, c = np.nonzero(np.isfinite(d))
-            keys_l.append(src[r].astype(np.int64) * self.n_nodes + c)
-            dist_l.append(d[r, c].astype(np.float32))
-            pred_l.append(p[r, c].astype(np.int32))
-        keys = np.concatenate(keys_l)
-        self.n_entries = int(keys.size)
-        bits = max(4, math.ceil(math.log2(max(2 * keys.size, 16))))
-        self._bits = np.uint64(64 - bits)
-        self._mask = (1 << bits) - 1
-        self._keys = np.full(1 << bits, _EMPTY_KEY, dtype=np.int64)
-        self._dist = np.zeros(1 << bits, dtype=np.float32)
-        self._pred = np.zeros(1 << bits, dtype=np.int32)
-        self._insert(keys, np.concatenate(dist_l), np.concatenate(pred_l))
-
-    @property
-    def nbytes(self) -> int:
-        return int(self._keys.nbytes + self._dist.nbytes + self._pred.nbytes)
-
-    def _hash(self, keys: np.ndarray) -> np.ndarray:
-        return ((keys.astype(np.uint64) * _HASH_MULT) >> self._bits).astype(np.int64)
-
-    def _insert(self, keys: np.ndarray, dist: np.ndarray, pred: np.ndarray) -> None:
-        slot = self._hash(keys)
-        pending = np.arange(keys.size)
-        while pending.size:
-            s = slot[pending]
-            empty = self._keys[s] == _EMPTY_KEY
-            cand, cs = pending[empty], s[empty]
-            _, first = np.unique(cs, return_index=True)
-            win = cand[first]
-            self._keys[cs[first]] = keys[win]
-            self._dist[cs[first]] = dist[win]
-            self._pred[cs[first]] = pred[win]
-            won = np.zeros(keys.size, dtype=bool)
-            won[win] = True
-            pending = pending[~won[pending]]
-            slot[pending] = (slot[pending] + 1) & self._mask
-
-    def _find(self, keys: np.ndarray) -> np.ndarray:
-        """Slot of each key, -1 where absent."""
-        slot = self._hash(keys)
-        res = np.full(keys.size, -1, dtype=np.int64)
-        active = np.arange(keys.size)
-        while active.size:
-            s = slot[active]
-            k = self._keys[s]
-            hit = k == keys[active]
-            res[active[hit]] = s[hit]
-            go_on = ~hit & (k != _EMPTY_KEY)
-            active = active[go_on]
-            slot[active] = (s[go_on] + 1) & self._mask
-        return res
-
-    def lookup_one(self, src: int, dst: int) -> tuple[float, int]:
-        """Scalar :meth:`lookup` in plain Python (for route rebuilding, one pair at a time)."""
-        key = src * self.n_nodes + dst
-        slot = ((key * _HASH_MULT_INT) & _MASK64) >> int(self._bits)
-        keys = self._keys
-        while True:
-            k = int(keys[slot])
-            if k == key:
-                return float(self._dist[slot]), int(self._pred[slot])
-            if k == -1:
-                return math.inf, -1
-            slot = (slot + 1) & self._mask
-
-    def lookup(self, src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Shortest distance (m, inf beyond delta) and predecessor of ``dst`` (-1 if none)."""
-        src = np.asarray(src, dtype=np.int64)
-        dst = np.asarray(dst, dtype=np.int64)
-        slot = self._find(src * self.n_nodes + dst)
-        hit = slot >= 0
-        dist = np.full(src.shape, np.inf)
-        pred = np.full(src.shape, -1, dtype=np.int64)
-        dist[hit] = self._dist[slot[hit]]
-        pred[hit] = self._pred[slot[hit]]
-        return dist, pred
-
-
-# ---------------------------------------------------------------------- results
-@dataclass(frozen=True)
-class Route:
-    """The edge sequence one matched chain drove, with its time-position anchors.
-
-    Route coordinate ``p`` (m) is the distance along the route from the start of ``edges[0]``;
-    edge ``edges[k]`` spans ``[edge_start_m[k], edge_start_m[k] + length)``. The anchors are the
-    chain's decoded observations (a standing group anchors its first and last time) after
-    smoothing: ``anchor_time_s`` increasing, ``anchor_position_m`` non-decreasing, so position
-    along the route is a monotone, piecewise-linear function of time.
-    """
-
-    edges: np.ndarray  # int64 directed edges in driving order (an edge may recur after a loop)
-    edge_start_m: np.ndarray  # float64 route coordinate of the start of each edge
-    length_m: float  # route coordinate of the end of the last edge
-    anchor_time_s: np.ndarray
-    anchor_position_m: np.ndarray
-
-    @property
-    def start_time_s(self) -> float:
-        return float(self.anchor_time_s[0])
-
-    @property
-    def end_time_s(self) -> float:
-        return float(self.anchor_time_s[-1])
-
-    def position_at(self, time_s: np.ndarray, hold_s: float = 0.0) -> np.ndarray:
-        """Route coordinate at each time by linear interpolation; NaN outside the chain's span
-        (times up to ``hold_s`` after the last anchor keep the last position)."""
-        t = np.asarray(time_s, dtype=np.float64)
-        p = np.interp(t, self.anchor_time_s, self.anchor_position_m)
-        inside = (t >= self.anchor_time_s[0]) & (t <= self.anchor_time_s[-1] + hold_s)
-        return np.where(inside, p, np.nan)
-
-    def locate(self, position_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Route coordinate -> (index into ``edges``, edge, offset along the edge, m)."""
-        p = np.clip(np.asarray(position_m, dtype=np.float64), 0.0, self.length_m)
-        k = np.clip(np.searchsorted(self.edge_start_m, p, side="right") - 1, 0, self.edges.size - 1)
-        return k, self.edges[k], p - self.edge_start_m[k]
-
-
-@dataclass(frozen=True)
-class MatchResult:
-    """Per input fix (arrays of the input's length) plus one :class:`Route` per chain.
-
-    ``status`` is a :class:`MatchStatus`. Where a fix has a position (MATCHED or INTERPOLATED) it
-    is the route's smoothed position at the fix's time: ``matched_x``/``matched_y`` (map metres),
-    ``matched_lat``/``matched_lon``, ``edge`` (directed edge), ``osm_way_id``, ``offset_m`` (along
-    the edge), ``heading_rad`` (of the road there, in the driving direction, radians CCW from
-    east), ``distance_m`` (raw fix to matched position), ``chain`` (index into ``routes``) and
-    ``route_position_m`` (route coordinate in that chain). Elsewhere they are NaN / -1.
-    ``x``/``y`` are the input fixes in map metres. ``break_before`` marks the first fix of every
-    chain after the first (the HMM restarted there); ``outlier`` marks fixes the HMM skipped;
-    ``standing`` marks fixes merged into one observation because the car stood still.
-    """
-
-    road_map: RoadMap = field(repr=False)
-    config: MatcherConfig = field(repr=False)
-    time_s: np.ndarray
-    lat: np.ndarray
-    lon: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    status: np.ndarray
-    matched_x: np.ndarray
-    matched_y: np.ndarray
-    matched_lat: np.ndarray
-    matched_lon: np.ndarray
-    edge: np.ndarray
-    osm_way_id: np.ndarray
-    offset_m: np.ndarray
-    heading_rad: np.ndarray
-    distance_m: np.ndarray
-    chain: np.ndarray
-    route_position_m: np.ndarray
-    break_before: np.ndarray
-    outlier: np.ndarray
-    standing: np.ndarray
-    routes: list[Route]
-
-    def __len__(self) -> int:
-        return int(self.time_s.size)
-
-    @property
-    def matched(self) -> np.ndarray:
-        """Fixes that Viterbi decoded (status MATCHED)."""
-        return self.status == MatchStatus.MATCHED
-
-    @property
-    def route_edges(self) -> np.ndarray:
-        """All chains' edge sequences, concatenated in time order."""
-        if not self.routes:
-            return np.zeros(0, dtype=np.int64)
-        return np.concatenate([r.edges for r in self.routes])
-
-    def interpolate(self, time_s: np.ndarray, hold_s: float | None = None) -> RowMatch:
-        """Positions on the matched route at arbitrary times (e.g. every 10 Hz row).
-
-        A time inside a chain's span is placed by linear interpolation of the route coordinate
-        between the chain's matched fixes; up to ``hold_s`` (default ``config.hold_s``) after a
-        chain's last fix the last position is kept. Its status is MATCHED if the last fix at or
-        before it is MATCHED, else INTERPOLATED; times outside every chain are UNMATCHED, and NaN
-        or non-increasing times (relative to the previous rows) INVALID.
-        """
-        hold = self.config.hold_s if hold_s is None else float(hold_s)
-        t = np.asarray(time_s, dtype=np.float64)
-        n = t.size
-        status = np.full(n, MatchStatus.UNMATCHED, dtype=np.int8)
-        status[~_increasing_mask(t)] = MatchStatus.INVALID
-        chain = np.full(n, -1, dtype=np.int64)
-        pos = np.full(n, np.nan)
-        for c, route in enumerate(self.routes):
-            todo = (chain < 0) & (status != MatchStatus.INVALID)
-            p = route.position_at(t[todo], hold)
-            got = np.isfinite(p)
-            idx = np.flatnonzero(todo)[got]
-            chain[idx] = c
-            pos[idx] = p[got]
-        have = chain >= 0
-        edge = np.full(n, -1, dtype=np.int64)
-        offset = np.full(n, np.nan)
-        mx = np.full(n, np.nan)
-        my = np.full(n, np.nan)
-        heading = np.full(n, np.nan)
-        for c, route in enumerate(self.routes):
-            sel = np.flatnonzero(chain == c)
-            if sel.size:
-                _, e, off = route.locate(pos[sel])
-                edge[sel] = e
-                offset[sel] = off
-        if have.any():
-            hx, hy, hh = self.road_map.point_at(edge[have], offset[have])
-            mx[have], my[have], heading[have] = hx, hy, hh
-        lat, lon = self.road_map.to_latlon(mx, my)
-        # status from the last valid fix at or before each time
-        fix_ok = self.status != MatchStatus.INVALID
-        fix_t = self.time_s[fix_ok]
-        fix_matched = self.status[fix_ok] == MatchStatus.MATCHED
-        if fix_t.size:
-            k = np.searchsorted(fix_t, t, side="right") - 1
-            own = fix_matched[np.clip(k, 0, None)] & (k >= 0)
-        else:
-            own = np.zeros(n, dtype=bool)
-        status[have] = np.where(own[have], MatchStatus.MATCHED, MatchStatus.INTERPOLATED)
-        way = np.where(have, self.road_map.edge_way_id[np.maximum(edge, 0)], -1)
-        return RowMatch(
-            time_s=t,
-            status=status,
-            matched_x=mx,
-            matched_y=my,
-            matched_lat=lat,
-            matched_lon=lon,
-            edge=edge,
-            osm_way_id=way,
-            offset_m=offset,
-            heading_rad=heading,
-            chain=chain,
-            route_position_m=pos,
-        )
-
-
-@dataclass(frozen=True)
-class RowMatch:
-    """Matched positions at arbitrary times (see :meth:`MatchResult.interpolate`); same field
-    meanings as :class:`MatchResult`, ``chain`` indexing the same ``routes``."""
-
-    time_s: np.ndarray
-    status: np.ndarray
-    matched_x: np.ndarray
-    matched_y: np.ndarray
-    matched_lat: np.ndarray
-    matched_lon: np.ndarray
-    edge: np.ndarray
-    osm_way_id: np.ndarray
-    offset_m: np.ndarray
-    heading_rad: np.ndarray
-    chain: np.ndarray
-    route_position_m: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.time_s.size)
-
-    def without_own_fix(self, no_fix: np.ndarray) -> RowMatch:
-        """The same rows, where rows flagged in ``no_fix`` (no usable GPS of their own) are never
-        MATCHED: placed along the route they are INTERPOLATED, else INVALID."""
-        status = self.status.copy()
-        placed = self.chain >= 0
-        status[no_fix & placed] = MatchStatus.INTERPOLATED
-        status[no_fix & ~placed] = MatchStatus.INVALID
-        return replace(self, status=status)
-
-    def status_counts(self) -> dict[str, int]:
-        """Rows per status, by lower-case name (``matched``, ``interpolated``, ...)."""
-        counts = np.bincount(self.status.astype(np.int64), minlength=len(MatchStatus))
-        return {s.name.lower(): int(counts[s]) for s in MatchStatus}
-
-
-def _increasing_mask(t: np.ndarray) -> np.ndarray:
-    """Finite times strictly after every earlier finite time."""
-    finite = np.isfinite(t)
-    if t.size == 0:
-        return finite
-    running = np.maximum.accumulate(np.where(finite, t, -np.inf))
-    prev = np.concatenate([[-np.inf], running[:-1]])
-    return finite & (t > prev)
-
-
 # ---------------------------------------------------------------------- the matcher
 class MapMatcher:
     """Newson & Krumm HMM map matcher over one road map.
 
-    Construction builds the shortest-path table (:class:`Ubodt`) once; ``match`` is then cheap and
-    can be called for any number of traces. Pass a prebuilt ``ubodt`` to share it between matchers.
+    Construction builds the shortest-path table (:class:`~semdrive.maps.ubodt.Ubodt`) once;
+    ``match`` is then cheap and can be called for any number of traces. Pass a prebuilt ``ubodt``
+    to share it between matchers.
     """
 
     def __init__(
@@ -522,43 +214,52 @@ class MapMatcher:
         stationary: np.ndarray | None,
     ) -> MatchResult:
         cfg = self.config
-        n = t.size
-        status = np.full(n, MatchStatus.UNMATCHED, dtype=np.int8)
-        valid = _increasing_mask(t) & np.isfinite(x) & np.isfinite(y)
+        status = np.full(t.size, MatchStatus.UNMATCHED, dtype=np.int8)
+        valid = increasing_mask(t) & np.isfinite(x) & np.isfinite(y)
         status[~valid] = MatchStatus.INVALID  # left out; it cannot disturb the others
         vidx = np.flatnonzero(valid)
         vx, vy, vt = x[vidx], y[vidx], t[vidx]
         fix_cand = self.road_map.query_edges(vx, vy, cfg.radius_m, cfg.max_candidates)
+        standing = self._standing_fixes(vt, vx, vy, fix_cand, stationary, vidx, t.size)
+        obs = Observations.group(vt, vx, vy, standing, cfg.max_gap_s)
+        decoding = self._decode(obs, self._observation_candidates(obs, fix_cand))
+        routes = self._routes(obs, decoding)
+        return self._assemble(t, x, y, lat, lon, status, vidx, obs, decoding, routes)
+
+    def _standing_fixes(
+        self,
+        vt: np.ndarray,
+        vx: np.ndarray,
+        vy: np.ndarray,
+        fix_cand: EdgeCandidates,
+        stationary: np.ndarray | None,
+        vidx: np.ndarray,
+        n_fixes: int,
+    ) -> np.ndarray:
+        """Which valid fixes are of a standing car: the GPS detector's finds, plus the caller's
+        ``stationary`` mask (one entry per input fix) where given."""
+        cfg = self.config
         radius = cfg.stationary_radius_m
         if radius is None:
-            radius = cfg.stationary_noise_factor * _noise_estimate(
+            radius = cfg.stationary_noise_factor * noise_estimate(
                 fix_cand, vidx.size, cfg.sigma_z_m
             )
         dt = np.diff(vt)
         period = float(np.median(dt)) if dt.size else 1.0
         window = max(1, round(cfg.stationary_window_s / max(period, 1e-3)))
-        st = _detect_stationary(vx, vy, window, radius)
+        standing = detect_stationary(vx, vy, window, radius)
         if stationary is not None:
             # The caller's mask (CAN speed) is certain where it says "standing"; the GPS
             # detector adds standing stretches it misses. Their union matched best on the
             # embedded world (bench/match_speed.py --embedded).
             hint = np.asarray(stationary, dtype=bool).ravel()
-            if hint.size != n:
+            if hint.size != n_fixes:
                 raise ValueError("stationary must have one entry per fix")
-            st = st | hint[vidx]
-        obs = _Observations.group(vt, vx, vy, st, cfg.max_gap_s)
-        cand = self._observation_candidates(obs, fix_cand)
-        has_cand = np.zeros(obs.size, dtype=bool)
-        has_cand[cand.point] = True
-        seq = np.flatnonzero(has_cand)  # observations the HMM sees, in time order
-        row_of = np.full(obs.size, -1, dtype=np.int64)
-        row_of[seq] = np.arange(seq.size)
-        sel, chain_of = self._decode(obs, seq, cand, row_of)
-        routes = self._routes(obs, seq, sel, chain_of)
-        return self._assemble(t, x, y, lat, lon, status, vidx, obs, seq, sel, chain_of, routes)
+            standing = standing | hint[vidx]
+        return standing
 
     def _observation_candidates(
-        self, obs: _Observations, fix_cand: EdgeCandidates
+        self, obs: Observations, fix_cand: EdgeCandidates
     ) -> EdgeCandidates:
         """Candidates per observation: a single fix keeps its own, a standing group is queried
         at its merged position."""
@@ -589,17 +290,41 @@ class MapMatcher:
             np.concatenate([fix_cand.proj_y[single], gc.proj_y])[order],
         )
 
-    def _decode(
-        self, obs: _Observations, seq: np.ndarray, cand: EdgeCandidates, row_of: np.ndarray
-    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    def _decode(self, obs: Observations, cand: EdgeCandidates) -> _Decoding:
         """Viterbi over the observations with candidates: chosen candidate and chain of each."""
-        cfg = self.config
-        T = seq.size
-        K = cfg.max_candidates
-        ce = np.full((T, K), -1, dtype=np.int64)  # padded candidates (T, K)
-        cs = np.zeros((T, K))
-        cd = np.full((T, K), np.inf)
-        if T:
+        has_cand = np.zeros(obs.size, dtype=bool)
+        has_cand[cand.point] = True
+        seq = np.flatnonzero(has_cand)  # observations the HMM sees, in time order
+        row_of = np.full(obs.size, -1, dtype=np.int64)
+        row_of[seq] = np.arange(seq.size)
+        ce, cs, cd = self._padded_candidates(seq.size, cand, row_of)
+        log_norm = math.log(self.config.sigma_z_m * math.sqrt(2.0 * math.pi))
+        em = self._emission_costs(obs.count[seq], cd, log_norm)
+        tr = self._stacked_transition_costs(obs, seq, ce, cs, log_norm)
+        lags = self.config.max_skip + 1
+        score, back = viterbi_forward(em, tr, lags, self.config.break_penalty)
+        state, chain = viterbi_backtrack(score, back, lags)
+        took = state >= 0
+        rows = np.arange(seq.size)
+        col = np.maximum(state, 0)
+        return _Decoding(
+            seq=seq,
+            row_of=row_of,
+            edge=np.where(took, ce[rows, col], -1),
+            offset_m=np.where(took, cs[rows, col], np.nan),
+            chain=chain,
+        )
+
+    def _padded_candidates(
+        self, n_rows: int, cand: EdgeCandidates, row_of: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Candidates as dense (rows, max_candidates) arrays of edge (-1 = padding), offset and
+        distance (inf = padding), so that Viterbi runs on whole rows."""
+        K = self.config.max_candidates
+        ce = np.full((n_rows, K), -1, dtype=np.int64)
+        cs = np.zeros((n_rows, K))
+        cd = np.full((n_rows, K), np.inf)
+        if n_rows:
             row = row_of[cand.point]
             start = np.ones(row.size, dtype=bool)
             start[1:] = row[1:] != row[:-1]
@@ -608,69 +333,44 @@ class MapMatcher:
             ce[row, col] = cand.edge
             cs[row, col] = cand.offset_m
             cd[row, col] = cand.distance_m
-        sig = cfg.sigma_z_m
-        log_norm = math.log(sig * math.sqrt(2.0 * math.pi))
+        return ce, cs, cd
+
+    def _emission_costs(self, count: np.ndarray, cd: np.ndarray, log_norm: float) -> np.ndarray:
+        """Gaussian emission cost of each candidate from its distance to the observation."""
+        cfg = self.config
         # a standing group's median is sharper than one fix: sigma / sqrt(n), but at most
         # standing_gain times sharper, since real GPS errors are correlated in time
-        gain = np.minimum(np.sqrt(obs.count[seq]), cfg.standing_gain)[:, None]
-        em = 0.5 * (cd * gain / sig) ** 2 + log_norm - np.log(gain)
-        L_max = cfg.max_skip + 1
+        gain = np.minimum(np.sqrt(count), cfg.standing_gain)[:, None]
+        return 0.5 * (cd * gain / cfg.sigma_z_m) ** 2 + log_norm - np.log(gain)
+
+    def _stacked_transition_costs(
+        self,
+        obs: Observations,
+        seq: np.ndarray,
+        ce: np.ndarray,
+        cs: np.ndarray,
+        log_norm: float,
+    ) -> np.ndarray:
+        """Transition costs (rows, (max_skip + 1) * K + 1, K) into each row, for one Viterbi step.
+
+        Block b holds lag L = lags - b, lags = max_skip + 1 (oldest first; a lag skips L - 1
+        observations as outliers), then one "restart" row whose cost is carried by the previous
+        best score (see :mod:`semdrive.maps.viterbi`).
+        """
+        cfg = self.config
+        T, K = ce.shape
+        lags = cfg.max_skip + 1
         skip_cost = cfg.outlier_penalty + log_norm + math.log(cfg.beta_m)
         ox, oy = obs.x[seq], obs.y[seq]
         t_in, t_out = obs.t_in[seq], obs.t_out[seq]
-        # stacked transition costs: block b holds lag L = L_max - b (oldest first), then one
-        # "restart" row whose cost is carried by the previous best score
-        tr = np.full((T, L_max * K + 1, K), np.inf)
+        tr = np.full((T, lags * K + 1, K), np.inf)
         tr[:, -1, :] = 0.0
-        for L in range(1, min(L_max, T - 1) + 1):
-            b = L_max - L
+        for L in range(1, min(lags, T - 1) + 1):
+            b = lags - L
             tr[L:, b * K : (b + 1) * K, :] = (
                 self._transition_costs(ce, cs, ox, oy, t_in, t_out, L) + (L - 1) * skip_cost
             )
-        score = np.full((T + L_max, K), np.inf)
-        back = np.full((T, K), -1, dtype=np.int64)
-        buf = np.empty(L_max * K + 1)
-        if T:
-            score[L_max] = em[0]
-        brk = cfg.break_penalty
-        ar = np.arange(K)
-        for i in range(1, T):
-            r = i + L_max
-            buf[:-1] = score[r - L_max : r].ravel()
-            buf[-1] = score[r - 1].min() + brk
-            c = buf[:, None] + tr[i]
-            j = c.argmin(axis=0)
-            score[r] = c[j, ar] + em[i]
-            back[i] = j
-        # backtrack
-        state = np.full(T, -1, dtype=np.int64)  # chosen candidate column, -1 = skipped
-        chain_starts: list[int] = []
-        i = T - 1
-        j = int(np.argmin(score[T - 1 + L_max])) if T else 0
-        while i >= 0:
-            state[i] = j
-            bj = int(back[i, j])
-            if i == 0 or bj == L_max * K:
-                chain_starts.append(i)
-                i -= 1
-                if i >= 0:
-                    j = int(np.argmin(score[i + L_max]))
-                continue
-            i -= L_max - bj // K
-            j = bj % K
-        chain_starts.reverse()
-        chain_of = np.full(T, -1, dtype=np.int64)
-        bounds = [*chain_starts, T]
-        for c in range(len(chain_starts)):
-            chain_of[bounds[c] : bounds[c + 1]] = c
-        took = state >= 0
-        rows = np.arange(T)
-        col = np.maximum(state, 0)
-        sel = {
-            "edge": np.where(took, ce[rows, col], -1),
-            "offset": np.where(took, cs[rows, col], np.nan),
-        }
-        return sel, chain_of
+        return tr
 
     def _transition_costs(
         self,
@@ -850,101 +550,110 @@ class MapMatcher:
             return math.inf  # only through a U-turn: that is not "behind"
         return back
 
-    def _routes(
-        self,
-        obs: _Observations,
-        seq: np.ndarray,
-        sel: dict[str, np.ndarray],
-        chain_of: np.ndarray,
-    ) -> list[Route]:
+    def _routes(self, obs: Observations, decoding: _Decoding) -> list[Route]:
         """Each chain's edge sequence and its smoothed time-position anchors."""
-        tol = self.config.reverse_tolerance_m
-        edge, off = sel["edge"], sel["offset"]
+        cfg = self.config
         routes: list[Route] = []
-        n_chains = int(chain_of.max()) + 1 if chain_of.size else 0
+        n_chains = int(decoding.chain.max()) + 1 if decoding.chain.size else 0
         for c in range(n_chains):
-            members = np.flatnonzero((chain_of == c) & (edge >= 0))
-            # the route follows the furthest point reached (its head); a state a little behind
-            # the head is jitter and does not extend the route
-            me = edge[members]
-            # paths between consecutive states, all at once; used when the head is the previous
-            # state (the common case), else rebuilt from the head
-            pre = self._node_paths(self._v[me[:-1]], self._u[me[1:]])
-            head_e, head_s = int(me[0]), float(off[members[0]])
-            head_is_prev = True
-            path = [head_e]
-            pos = [head_s]
-            base = 0.0  # route coordinate of the start of path[-1]
-            before_head_edge = False  # the last state lay before the head edge's start node
-            for i, k in enumerate(members[1:]):
-                e, s = int(edge[k]), float(off[k])
-                back = self._behind(head_e, head_s, e, s)
-                if back < math.inf:
-                    pos.append(base + head_s - back)
-                    before_head_edge = before_head_edge or e != head_e or back > head_s
-                    head_is_prev = False
-                    continue
-                if e == head_e and s >= head_s:
-                    pos.append(base + s)
-                    head_s = s
-                    head_is_prev = True
-                    continue
-                hops = pre[i] if head_is_prev else None
-                if hops is None:
-                    hops = self._node_path(int(self._v[head_e]), int(self._u[e]))
-                via_head = float(self._len[head_e]) + (
-                    sum(float(self._len[h]) for h in hops) if hops is not None else math.inf
-                )
-                retracted = False
-                if (before_head_edge or head_s <= tol) and len(path) >= 2:
-                    # the head overshot a node onto an edge the car never took (jitter of a slow
-                    # or standing car): drop that edge if the route is shorter without it
-                    alt = self._node_path(int(self._u[head_e]), int(self._u[e]))
-                    if alt is not None and sum(float(self._len[h]) for h in alt) < via_head:
-                        path.pop()
-                        hops = alt
-                        retracted = True
-                if not retracted:
-                    base += float(self._len[head_e])
-                for h in hops or []:  # None: unreachable; the route jumps (never happens in a
-                    path.append(h)  # chain, whose transitions all had a path)
-                    base += float(self._len[h])
-                path.append(e)
-                pos.append(base + s)
-                head_e, head_s = e, s
-                before_head_edge = False
-                head_is_prev = True
+            members = np.flatnonzero((decoding.chain == c) & (decoding.edge >= 0))
+            path, pos = self._chain_path(decoding.edge[members], decoding.offset_m[members])
             edges = np.asarray(path, dtype=np.int64)
             starts = np.concatenate([[0.0], np.cumsum(self._len[edges])[:-1]])
-            o = seq[members]
-            t_in, t_out = obs.t_in[o], obs.t_out[o]
-            long = t_out > t_in  # a standing group anchors both its first and its last time
-            z = np.asarray(pos)
-            anchor_t = np.concatenate([t_in, t_out[long]])
-            anchor_z = np.concatenate([z, z[long]])
-            count = obs.count[o].astype(np.float64)
-            weight = np.concatenate([np.where(long, 0.5, 1.0) * count, 0.5 * count[long]])
-            order = np.argsort(anchor_t, kind="stable")
-            anchor_t, anchor_z, weight = anchor_t[order], anchor_z[order], weight[order]
-            # smooth along the route (the route is fixed; only the timing is noisy), then make it
-            # monotone: jitter of a slow or standing car pools to its mean instead of ratcheting
-            # forward as a forward-only HMM would
-            fit = _smooth_along_route(
-                anchor_t, anchor_z, weight, self.config.sigma_z_m, self.config.smoothing_q
+            length = float(starts[-1] + self._len[edges[-1]])
+            o = decoding.seq[members]
+            anchor_t, anchor_p = route_anchors(
+                obs.t_in[o],
+                obs.t_out[o],
+                obs.count[o],
+                np.asarray(pos),
+                length,
+                cfg.sigma_z_m,
+                cfg.smoothing_q,
             )
-            if fit.size > 1:
-                fit = isotonic_regression(fit).x
-            fit = np.clip(fit, 0.0, float(starts[-1] + self._len[edges[-1]]))
             routes.append(
                 Route(
                     edges=edges,
                     edge_start_m=starts,
-                    length_m=float(starts[-1] + self._len[edges[-1]]),
+                    length_m=length,
                     anchor_time_s=anchor_t,
-                    anchor_position_m=fit,
+                    anchor_position_m=anchor_p,
                 )
             )
         return routes
+
+    def _chain_path(
+        self, state_edge: np.ndarray, state_offset: np.ndarray
+    ) -> tuple[list[int], list[float]]:
+        """The edges one chain drove, and the route coordinate of each of its decoded states.
+
+        The route follows the furthest point reached (its head); a state a little behind the head
+        is jitter and does not extend the route.
+        """
+        tol = self.config.reverse_tolerance_m
+        # paths between consecutive states, all at once; used when the head is the previous
+        # state (the common case), else rebuilt from the head
+        pre = self._node_paths(self._v[state_edge[:-1]], self._u[state_edge[1:]])
+        head_e, head_s = int(state_edge[0]), float(state_offset[0])
+        head_is_prev = True
+        path = [head_e]
+        pos = [head_s]
+        base = 0.0  # route coordinate of the start of path[-1]
+        before_head_edge = False  # the last state lay before the head edge's start node
+        for i in range(1, state_edge.size):
+            e, s = int(state_edge[i]), float(state_offset[i])
+            back = self._behind(head_e, head_s, e, s)
+            if back < math.inf:
+                pos.append(base + head_s - back)
+                before_head_edge = before_head_edge or e != head_e or back > head_s
+                head_is_prev = False
+                continue
+            if e == head_e and s >= head_s:
+                pos.append(base + s)
+                head_s = s
+                head_is_prev = True
+                continue
+            may_retract = (before_head_edge or head_s <= tol) and len(path) >= 2
+            hops, retracted = self._hops_onto(
+                head_e, e, pre[i - 1] if head_is_prev else None, may_retract
+            )
+            if retracted:
+                path.pop()
+            else:
+                base += float(self._len[head_e])
+            for h in hops or []:  # None: unreachable; the route jumps (never happens in a
+                path.append(h)  # chain, whose transitions all had a path)
+                base += float(self._len[h])
+            path.append(e)
+            pos.append(base + s)
+            head_e, head_s = e, s
+            before_head_edge = False
+            head_is_prev = True
+        return path, pos
+
+    def _hops_onto(
+        self, head_e: int, e: int, hops: list[int] | None, may_retract: bool
+    ) -> tuple[list[int] | None, bool]:
+        """Edges leading from the head edge ``head_e`` on to edge ``e`` (``hops`` if known), and
+        whether they start at the head edge's start node instead, dropping the head edge.
+
+        With ``may_retract``, the head may have overshot a node onto an edge the car never took
+        (jitter of a slow or standing car): that edge is dropped if the route is shorter without.
+        """
+        if hops is None:
+            hops = self._node_path(int(self._v[head_e]), int(self._u[e]))
+        if not may_retract:
+            return hops, False
+        via_head = float(self._len[head_e]) + (
+            self._path_length(hops) if hops is not None else math.inf
+        )
+        alt = self._node_path(int(self._u[head_e]), int(self._u[e]))
+        if alt is not None and self._path_length(alt) < via_head:
+            return alt, True
+        return hops, False
+
+    def _path_length(self, edges: list[int]) -> float:
+        return sum(float(self._len[h]) for h in edges)
 
     def _assemble(
         self,
@@ -955,52 +664,17 @@ class MapMatcher:
         lon: np.ndarray,
         status: np.ndarray,
         vidx: np.ndarray,
-        obs: _Observations,
-        seq: np.ndarray,
-        sel: dict[str, np.ndarray],
-        chain_of: np.ndarray,
+        obs: Observations,
+        decoding: _Decoding,
         routes: list[Route],
     ) -> MatchResult:
         """Scatter the decoded observations back to the input fixes and place the others."""
         rm = self.road_map
         n = t.size
-        edge = np.full(n, -1, dtype=np.int64)
-        offset = np.full(n, np.nan)
-        chain = np.full(n, -1, dtype=np.int64)
-        rpos = np.full(n, np.nan)
-        outlier = np.zeros(n, dtype=bool)
-        break_before = np.zeros(n, dtype=bool)
-        standing = np.zeros(n, dtype=bool)
-        fix_obs = np.repeat(np.arange(obs.size), obs.count)  # observation of each valid fix
-        standing[vidx] = obs.count[fix_obs] > 1
-        row_of = np.full(obs.size, -1, dtype=np.int64)
-        row_of[seq] = np.arange(seq.size)
-        frow = row_of[fix_obs]  # HMM row of each valid fix, -1 without candidates
-        in_hmm = frow >= 0
-        took = np.zeros(vidx.size, dtype=bool)
-        took[in_hmm] = sel["edge"][frow[in_hmm]] >= 0
-        mi = vidx[took]
-        chain[mi] = chain_of[frow[took]]
-        status[mi] = MatchStatus.MATCHED
-        outlier[vidx[in_hmm & ~took]] = True
-        for c, route in enumerate(routes):
-            if c > 0:
-                first_row = np.flatnonzero((chain_of == c) & (sel["edge"] >= 0))[0]
-                break_before[vidx[obs.first[seq[first_row]]]] = True
-            # fixes inside the chain's span without their own state: interpolate along the route
-            inside = (
-                (chain < 0)
-                & (status != MatchStatus.INVALID)
-                & (t > route.start_time_s)
-                & (t < route.end_time_s)
-            )
-            idx = np.flatnonzero(inside)
-            chain[idx] = c
-            rpos[idx] = route.position_at(t[idx])
-            status[idx] = MatchStatus.INTERPOLATED
-            mine = np.flatnonzero(chain == c)
-            rpos[mine] = route.position_at(t[mine])
-            _, edge[mine], offset[mine] = route.locate(rpos[mine])
+        chain, outlier, standing = _scatter_states(status, vidx, obs, decoding)
+        edge, offset, rpos, break_before = _place_on_routes(
+            t, status, chain, vidx, obs, decoding, routes
+        )
         have = edge >= 0
         mx = np.full(n, np.nan)
         my = np.full(n, np.nan)
@@ -1036,135 +710,72 @@ class MapMatcher:
 
 
 @dataclass(frozen=True)
-class _Observations:
-    """HMM observations: single fixes, or a run of fixes of a standing car merged into one.
+class _Decoding:
+    """Viterbi's choice per HMM row: the observations with candidates, in time order."""
 
-    Members of observation k are the valid fixes ``first[k] : first[k] + count[k]``; its position
-    is their 20 %-trimmed mean and its time span ``t_in[k]..t_out[k]``.
-    """
-
-    x: np.ndarray
-    y: np.ndarray
-    t_in: np.ndarray
-    t_out: np.ndarray
-    first: np.ndarray
-    count: np.ndarray
-
-    @property
-    def size(self) -> int:
-        return int(self.x.size)
-
-    @classmethod
-    def group(
-        cls, t: np.ndarray, x: np.ndarray, y: np.ndarray, standing: np.ndarray, max_gap_s: float
-    ) -> _Observations:
-        n = t.size
-        start = np.ones(n, dtype=bool)
-        if n > 1:
-            start[1:] = ~(standing[1:] & standing[:-1] & (np.diff(t) <= max_gap_s))
-        first = np.flatnonzero(start)
-        count = np.diff(np.append(first, n))
-        ox = x[first].copy()
-        oy = y[first].copy()
-        for k in np.flatnonzero(count > 1):
-            sl = slice(first[k], first[k] + count[k])
-            ox[k] = _trimmed_mean(x[sl])
-            oy[k] = _trimmed_mean(y[sl])
-        return cls(ox, oy, t[first], t[first + count - 1], first, count)
+    seq: np.ndarray  # observation of each row
+    row_of: np.ndarray  # row of each observation, -1 for one without candidates
+    edge: np.ndarray  # chosen directed edge, -1 where skipped as an outlier
+    offset_m: np.ndarray  # offset along it, NaN where skipped
+    chain: np.ndarray  # chain of each row (the HMM restarted between chains)
 
 
-def _trimmed_mean(v: np.ndarray, cut: float = 0.2) -> float:
-    """Mean without the lowest and highest ``cut`` share: near the mean's precision on Gaussian
-    noise, robust to the odd urban outlier (the median wastes a third of the fixes)."""
-    v = np.sort(v)
-    k = int(cut * v.size)
-    return float(v[k : v.size - k].mean())
+def _scatter_states(
+    status: np.ndarray, vidx: np.ndarray, obs: Observations, decoding: _Decoding
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Chain, outlier and standing flags per input fix from the decoded observations; the fixes
+    whose observation Viterbi decoded become MATCHED in ``status`` (in place)."""
+    n = status.size
+    chain = np.full(n, -1, dtype=np.int64)
+    outlier = np.zeros(n, dtype=bool)
+    standing = np.zeros(n, dtype=bool)
+    fix_obs = np.repeat(np.arange(obs.size), obs.count)  # observation of each valid fix
+    standing[vidx] = obs.count[fix_obs] > 1
+    frow = decoding.row_of[fix_obs]  # HMM row of each valid fix, -1 without candidates
+    in_hmm = frow >= 0
+    took = np.zeros(vidx.size, dtype=bool)
+    took[in_hmm] = decoding.edge[frow[in_hmm]] >= 0
+    mi = vidx[took]
+    chain[mi] = decoding.chain[frow[took]]
+    status[mi] = MatchStatus.MATCHED
+    outlier[vidx[in_hmm & ~took]] = True
+    return chain, outlier, standing
 
 
-def _smooth_along_route(
-    t: np.ndarray, z: np.ndarray, w: np.ndarray, sigma_m: float, q: float
-) -> np.ndarray:
-    """Penalised least-squares smoothing of route coordinates ``z`` over time ``t``.
+def _place_on_routes(
+    t: np.ndarray,
+    status: np.ndarray,
+    chain: np.ndarray,
+    vidx: np.ndarray,
+    obs: Observations,
+    decoding: _Decoding,
+    routes: list[Route],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Edge, offset and route position of every fix in a chain, and the chain-break flags.
 
-    Minimises ``sum w (p - z)^2 / sigma^2 + sum dv^2 / (q * dt)``, the MAP track of a vehicle whose
-    acceleration is white noise of density ``q`` (m^2/s^3) seen through along-track errors of
-    ``sigma_m``; dv are the velocity changes between consecutive anchors. A pentadiagonal solve
-    (Whittaker smoother for uneven spacing), then one Huber reweighting pass against outliers.
+    Fixes inside a chain's span without a state of their own (outliers, no candidates) join the
+    chain as INTERPOLATED (``chain`` and ``status`` are updated in place).
     """
     n = t.size
-    if n < 3 or q <= 0:
-        return z.copy()
-    h = np.maximum(np.diff(t), 0.05)
-    a = 1.0 / h[:-1]
-    c = 1.0 / h[1:]
-    b = -(a + c)
-    cw = 1.0 / (q * 0.5 * (h[:-1] + h[1:]))
-    pen_main = np.zeros(n)
-    pen_main[:-2] += cw * a * a
-    pen_main[1:-1] += cw * b * b
-    pen_main[2:] += cw * c * c
-    off1 = np.zeros(n - 1)
-    off1[:-1] += cw * a * b
-    off1[1:] += cw * b * c
-    off2 = cw * a * c
-    ab = np.zeros((3, n))
-    ab[0, 2:] = off2
-    ab[1, 1:] = off1
-    inv_var = 1.0 / sigma_m**2
-    ww = w.astype(np.float64)
-    p = z
-    for _ in range(2):
-        ab[2] = pen_main + ww * inv_var
-        p = solveh_banded(ab, ww * inv_var * z, check_finite=False)
-        r = np.abs(z - p)
-        ww = w * np.minimum(1.0, 2.0 * sigma_m / np.maximum(r, 1e-9))
-    return p
-
-
-def _noise_estimate(cand: EdgeCandidates, n_fixes: int, default_m: float) -> float:
-    """Per-axis GPS noise of a trace, Newson & Krumm's robust estimate: 1.4826 x the median
-    distance from each fix to its nearest road (``default_m`` with fewer than 10 fixes)."""
-    if cand.point.size == 0:
-        return default_m
-    first = np.ones(cand.point.size, dtype=bool)
-    first[1:] = cand.point[1:] != cand.point[:-1]
-    nearest = cand.distance_m[first]
-    if nearest.size < 10:
-        return default_m
-    return float(1.4826 * np.median(nearest))
-
-
-def _detect_stationary(x: np.ndarray, y: np.ndarray, window: int, radius_m: float) -> np.ndarray:
-    """Fixes of a (probably) standing car, from the GPS alone.
-
-    A fix is standing when the mean of the ``window`` fixes before it and the mean of the
-    ``window`` fixes after it lie within ``radius_m`` of each other: averaging tames the noise,
-    while a car moving at v separates the means by about ``(window + 1) * v * period``.
-    """
-    n = x.size
-    if radius_m <= 0 or window < 1 or n < 3:
-        return np.zeros(n, dtype=bool)
-    cx = np.concatenate([[0.0], np.cumsum(x)])
-    cy = np.concatenate([[0.0], np.cumsum(y)])
-    i = np.arange(n)
-    lo = np.maximum(i - window, 0)
-    hi = np.minimum(i + 1 + window, n)
-    nb = i - lo
-    na = hi - (i + 1)
-    bx = np.where(nb > 0, (cx[i] - cx[lo]) / np.maximum(nb, 1), x)
-    by = np.where(nb > 0, (cy[i] - cy[lo]) / np.maximum(nb, 1), y)
-    ax = np.where(na > 0, (cx[hi] - cx[i + 1]) / np.maximum(na, 1), x)
-    ay = np.where(na > 0, (cy[hi] - cy[i + 1]) / np.maximum(na, 1), y)
-    return np.hypot(ax - bx, ay - by) < radius_m
-
-
-def distinct_fix_rows(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
-    """Indices of the rows where a new GPS fix starts (finite and different from the row before)."""
-    lat = np.asarray(lat, dtype=np.float64)
-    lon = np.asarray(lon, dtype=np.float64)
-    finite = np.isfinite(lat) & np.isfinite(lon)
-    if lat.size == 0:
-        return np.zeros(0, dtype=np.int64)
-    change = np.ones(lat.size, dtype=bool)
-    change[1:] = (lat[1:] != lat[:-1]) | (lon[1:] != lon[:-1])
-    return np.flatnonzero(finite & change)
+    edge = np.full(n, -1, dtype=np.int64)
+    offset = np.full(n, np.nan)
+    rpos = np.full(n, np.nan)
+    break_before = np.zeros(n, dtype=bool)
+    for c, route in enumerate(routes):
+        if c > 0:
+            first_row = np.flatnonzero((decoding.chain == c) & (decoding.edge >= 0))[0]
+            break_before[vidx[obs.first[decoding.seq[first_row]]]] = True
+        inside = (
+            (chain < 0)
+            & (status != MatchStatus.INVALID)
+            & (t > route.start_time_s)
+            & (t < route.end_time_s)
+        )
+        idx = np.flatnonzero(inside)
+        chain[idx] = c
+        rpos[idx] = route.position_at(t[idx])
+        status[idx] = MatchStatus.INTERPOLATED
+        mine = np.flatnonzero(chain == c)
+        rpos[mine] = route.position_at(t[mine])
+        _, edge[mine], offset[mine] = route.locate(rpos[mine])
+    return edge, offset, rpos, break_before

@@ -19,18 +19,15 @@ map renders, so everything lives in flat numpy arrays indexed by *graph node* an
   that passes the node, so distances along a route reduce to offsets along its edges.
 
 Headings are radians, mathematical convention (0 = east, counter-clockwise positive), as in
-:mod:`semdrive.world.state`.
+:mod:`semdrive.world.state`. Reading the OSM file and building these arrays (which tags count how)
+is :mod:`semdrive.maps.roadmap_build`; this module holds the map and its queries.
 """
 
 from __future__ import annotations
 
-import itertools
-import math
 import os
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from enum import IntEnum
 from functools import cached_property
 from typing import TYPE_CHECKING
 
@@ -39,164 +36,17 @@ import pyproj
 import scipy.sparse as sp
 import shapely
 
-from semdrive.osm import read_osm
+from semdrive.maps.roadmap_build import (
+    DEFAULT_MAXSPEED_KMH,
+    DRIVABLE_HIGHWAYS,
+    NoDrivableRoadsError,
+    PointFeatures,
+    build_road_arrays,
+    read_osm_roads,
+)
 
 if TYPE_CHECKING:
     import networkx as nx
-
-#: Highway classes a car may drive on, main classes first, then the links.
-DRIVABLE_HIGHWAYS: tuple[str, ...] = (
-    "motorway",
-    "trunk",
-    "primary",
-    "secondary",
-    "tertiary",
-    "unclassified",
-    "residential",
-    "living_street",
-    "service",
-    "motorway_link",
-    "trunk_link",
-    "primary_link",
-    "secondary_link",
-    "tertiary_link",
-)
-
-#: Point features kept from OSM nodes (the value of their ``highway`` tag).
-FEATURE_KINDS: tuple[str, ...] = ("traffic_signals", "crossing", "give_way", "stop")
-
-#: Per-class speed limit (km/h) used where a way has no usable ``maxspeed`` tag. These are rough
-#: European urban/rural rules of thumb, not law; edges that get them have ``edge_maxspeed_source ==
-#: MaxspeedSource.DEFAULT`` so consumers can tell them from tagged limits.
-DEFAULT_MAXSPEED_KMH: dict[str, float] = {
-    "motorway": 120.0,
-    "trunk": 100.0,
-    "primary": 80.0,
-    "secondary": 60.0,
-    "tertiary": 50.0,
-    "unclassified": 50.0,
-    "residential": 40.0,
-    "living_street": 20.0,
-    "service": 20.0,
-    "motorway_link": 80.0,
-    "trunk_link": 60.0,
-    "primary_link": 50.0,
-    "secondary_link": 50.0,
-    "tertiary_link": 40.0,
-}
-
-#: Implicit speed-limit zones (``maxspeed=CC:zone``), km/h. Country-specific entries first; the
-#: generic ``*:zone`` entries apply to any country not listed. NaN means "no limit".
-ZONE_MAXSPEED_KMH: dict[str, float] = {
-    "de:rural": 100.0,
-    "de:motorway": math.nan,
-    "at:rural": 100.0,
-    "at:motorway": 130.0,
-    "fr:rural": 80.0,
-    "fr:motorway": 130.0,
-    "it:rural": 90.0,
-    "it:motorway": 130.0,
-    "fi:rural": 80.0,
-    "fi:motorway": 120.0,
-    "ch:rural": 80.0,
-    "ch:motorway": 120.0,
-    "ch:trunk": 100.0,
-    "*:urban": 50.0,
-    "*:rural": 80.0,
-    "*:trunk": 100.0,
-    "*:motorway": 120.0,
-    "*:living_street": 20.0,
-    "*:pedestrian": 7.0,
-    "*:bicycle_road": 30.0,
-}
-
-_MAXSPEED_NUMBER = re.compile(r"^(\d+(?:\.\d+)?)\s*(km/h|kmh|kph|mph|knots)?$")
-_MAXSPEED_ZONE = re.compile(r"^([a-z]{2}):(.+)$")
-_ZONE_NUMBER = re.compile(r"^zone:?(\d+)$")
-_KMH_PER_UNIT = {None: 1.0, "km/h": 1.0, "kmh": 1.0, "kph": 1.0, "mph": 1.609344, "knots": 1.852}
-
-
-class MaxspeedSource(IntEnum):
-    """Where an edge's ``maxspeed_kmh`` came from."""
-
-    TAG = 0  # a number in the maxspeed tag
-    ZONE = 1  # an implicit zone code such as ``FI:urban`` or ``walk``
-    UNLIMITED = 2  # ``maxspeed=none``: no limit; the value is NaN
-    DEFAULT = 3  # no usable tag; the per-class default was filled in
-    MISSING = 4  # no usable tag and no default for the class; the value is NaN
-
-
-class NoDrivableRoadsError(ValueError):
-    """The OSM file holds no drivable road, so no road map can be built from it."""
-
-
-def parse_maxspeed(value: str | None) -> tuple[float, MaxspeedSource]:
-    """Parse an OSM ``maxspeed`` value into km/h.
-
-    Handles plain numbers ("50"), units ("30 mph", "50 km/h", "10 knots"), zone codes ("FI:urban",
-    "DE:zone:30", "CH:rural"), "walk" (7 km/h) and "none" (NaN, UNLIMITED). Lists ("50;30") use
-    their first entry. Anything else ("signals", "variable", garbage) is NaN, MISSING.
-    """
-    if value is None:
-        return math.nan, MaxspeedSource.MISSING
-    text = value.strip().lower()
-    if ";" in text:
-        text = text.split(";", 1)[0].strip()
-    if not text:
-        return math.nan, MaxspeedSource.MISSING
-    if text == "none":
-        return math.nan, MaxspeedSource.UNLIMITED
-    if text == "walk":
-        return 7.0, MaxspeedSource.ZONE
-    m = _MAXSPEED_NUMBER.match(text)
-    if m:
-        return float(m.group(1)) * _KMH_PER_UNIT[m.group(2)], MaxspeedSource.TAG
-    m = _MAXSPEED_ZONE.match(text)
-    if m:
-        country, zone = m.group(1), m.group(2)
-        zm = _ZONE_NUMBER.match(zone)
-        if zm:
-            return float(zm.group(1)), MaxspeedSource.ZONE
-        for key in (f"{country}:{zone}", f"*:{zone}"):
-            if key in ZONE_MAXSPEED_KMH:
-                kmh = ZONE_MAXSPEED_KMH[key]
-                if math.isnan(kmh):
-                    return kmh, MaxspeedSource.UNLIMITED
-                return kmh, MaxspeedSource.ZONE
-    return math.nan, MaxspeedSource.MISSING
-
-
-def parse_oneway(tags: Mapping[str, str]) -> int:
-    """Allowed travel direction of a way relative to its node order: +1, -1 or 0 (both ways).
-
-    ``oneway=yes|true|1`` is +1, ``oneway=-1|reverse`` is -1, ``oneway=no|false|0`` is 0. Without a
-    usable tag, roundabouts (``junction=roundabout|circular``) and motorways are one-way (+1), as
-    the OSM wiki implies. ``reversible``/``alternating`` are treated as two-way.
-    """
-    value = tags.get("oneway", "").strip().lower()
-    if value in ("yes", "true", "1"):
-        return 1
-    if value in ("-1", "reverse"):
-        return -1
-    if value in ("no", "false", "0"):
-        return 0
-    if tags.get("junction", "") in ("roundabout", "circular"):
-        return 1
-    if tags.get("highway", "") == "motorway":
-        return 1
-    return 0
-
-
-def _is_closed_to_cars(tags: Mapping[str, str]) -> bool:
-    """True when the most specific access tag (motorcar > motor_vehicle > vehicle > access) is "no".
-
-    Private and destination roads stay in: cars do drive on them, and a recording may too.
-    """
-    for key in ("motorcar", "motor_vehicle", "vehicle", "access"):
-        value = tags.get(key)
-        if value is not None:
-            return value.strip().lower() in ("no", "agricultural", "forestry", "discouraged")
-    return False
 
 
 @dataclass(frozen=True)
@@ -267,65 +117,6 @@ class EdgeCandidates:
         return int(self.point.size)
 
 
-@dataclass(frozen=True)
-class PointFeatures:
-    """OSM point features (traffic signals, crossings, give-way and stop signs).
-
-    Per feature: ``kind`` (one of :data:`FEATURE_KINDS`), ``osm_id``, position (``x``, ``y``,
-    ``lat``, ``lon``), ``node`` (graph node index it sits on, -1 if it is a shape point or off
-    the road), ``on_road`` (it is a node of a drivable way), ``direction`` (the ``direction`` or
-    ``<kind>:direction`` tag, e.g. "forward", "backward", "both", "" if absent: the travel
-    direction the sign or light applies to, relative to the way) and ``crossing`` (the ``crossing``
-    tag, e.g. "traffic_signals", "uncontrolled", "zebra", "" if absent; a signalised pedestrian
-    crossing is often ``highway=crossing`` + ``crossing=traffic_signals``).
-
-    Placements locate on-road features on the directed edges: for each row ``i``,
-    ``placement_feature[i]`` sits on edge ``placement_edge[i]`` at ``placement_offset_m[i]`` from
-    its start. A feature on a graph node is placed at the end of every edge into the node and the
-    start of every edge out of it, so consumers walking a route should count a feature id once.
-    """
-
-    kind: np.ndarray  # str
-    osm_id: np.ndarray  # int64
-    x: np.ndarray
-    y: np.ndarray
-    lat: np.ndarray
-    lon: np.ndarray
-    node: np.ndarray  # int64, -1 if not a graph node
-    on_road: np.ndarray  # bool
-    direction: np.ndarray  # str
-    crossing: np.ndarray  # str
-    placement_feature: np.ndarray  # int64
-    placement_edge: np.ndarray  # int64
-    placement_offset_m: np.ndarray  # float64
-
-    def __len__(self) -> int:
-        return int(self.osm_id.size)
-
-    def of_kind(self, kind: str) -> np.ndarray:
-        """Indices of the features of one kind."""
-        return np.flatnonzero(self.kind == kind)
-
-    def placements_on(self, edges: np.ndarray | int) -> np.ndarray:
-        """Placement row indices that lie on any of ``edges``."""
-        return np.flatnonzero(np.isin(self.placement_edge, np.atleast_1d(edges)))
-
-
-@dataclass
-class _WayRun:
-    """A run of consecutive nodes with valid locations of one drivable OSM way."""
-
-    way_id: int
-    node_ids: np.ndarray
-    lat: np.ndarray
-    lon: np.ndarray
-    highway: str
-    oneway: int
-    name: str
-    maxspeed_fwd: tuple[float, MaxspeedSource]
-    maxspeed_bwd: tuple[float, MaxspeedSource]
-
-
 @dataclass(eq=False)
 class RoadMap:
     """The directed drivable road network of an OSM file, with a spatial index.
@@ -340,8 +131,9 @@ class RoadMap:
     Edges: ``edge_u``/``edge_v`` (graph nodes), ``edge_length_m``, ``edge_way_id`` (OSM way),
     ``edge_highway`` (class, str), ``edge_name``, ``edge_oneway`` (the road is one-way),
     ``edge_forward`` (edge runs in the OSM way's node order), ``edge_maxspeed_kmh`` (NaN where
-    unknown or unlimited), ``edge_maxspeed_source`` (:class:`MaxspeedSource`), ``edge_reverse`` (the
-    opposite edge of a two-way road, -1 for one-way), ``edge_link`` (undirected piece).
+    unknown or unlimited), ``edge_maxspeed_source``
+    (:class:`~semdrive.maps.roadmap_build.MaxspeedSource`), ``edge_reverse`` (the opposite edge of
+    a two-way road, -1 for one-way), ``edge_link`` (undirected piece).
 
     Geometry: edge ``e``'s polyline is ``coords_xy[edge_coord_ptr[e]:edge_coord_ptr[e + 1]]`` with
     along-edge distances ``coords_s_m`` (0 at ``edge_u``) and OSM node ids ``coords_osm_node``.
@@ -396,7 +188,7 @@ class RoadMap:
         path = os.fspath(path)
         if not os.path.isfile(path):
             raise FileNotFoundError(f"OSM file not found: {path}")
-        runs, feature_rows = _read_osm(path, respect_access)
+        runs, feature_rows = read_osm_roads(path, respect_access)
         if not runs:
             raise NoDrivableRoadsError(
                 f"{path} contains no drivable road (highway={'|'.join(DRIVABLE_HIGHWAYS)})"
@@ -409,7 +201,8 @@ class RoadMap:
                 0.5 * (all_lon.min() + all_lon.max()),
             )
         projection = LocalProjection(float(origin_latlon[0]), float(origin_latlon[1]))
-        road_map = _build(runs, feature_rows, projection, default_maxspeed_kmh)
+        arrays = build_road_arrays(runs, feature_rows, projection, default_maxspeed_kmh)
+        road_map = cls(projection=projection, **arrays)
         road_map.source_path = path
         return road_map
 
@@ -465,16 +258,17 @@ class RoadMap:
     # ------------------------------------------------------------------ topology
     @cached_property
     def _out_csr(self) -> tuple[np.ndarray, np.ndarray]:
-        order = np.argsort(self.edge_u, kind="stable")
-        ptr = np.zeros(self.n_nodes + 1, dtype=np.int64)
-        np.add.at(ptr, self.edge_u + 1, 1)
-        return np.cumsum(ptr), order
+        return self._edges_by_node(self.edge_u)
 
     @cached_property
     def _in_csr(self) -> tuple[np.ndarray, np.ndarray]:
-        order = np.argsort(self.edge_v, kind="stable")
+        return self._edges_by_node(self.edge_v)
+
+    def _edges_by_node(self, node_of_edge: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """CSR pointers per node and the edges sorted by node (stable), for O(1) adjacency."""
+        order = np.argsort(node_of_edge, kind="stable")
         ptr = np.zeros(self.n_nodes + 1, dtype=np.int64)
-        np.add.at(ptr, self.edge_v + 1, 1)
+        np.add.at(ptr, node_of_edge + 1, 1)
         return np.cumsum(ptr), order
 
     def out_edges(self, node: int) -> np.ndarray:
@@ -696,271 +490,3 @@ class _SegmentIndex:
             k = rank < max_per_point
             point, edge, off, dd, px_, py_ = point[k], edge[k], off[k], dd[k], px_[k], py_[k]
         return EdgeCandidates(ok[point], edge, off, dd, px_, py_)
-
-
-# ---------------------------------------------------------------------- OSM reading and building
-def _read_osm(path: str, respect_access: bool) -> tuple[list[_WayRun], list[dict[str, object]]]:
-    """One pass over the file: drivable way runs with node locations, and feature nodes."""
-    drivable = set(DRIVABLE_HIGHWAYS)
-    kinds = set(FEATURE_KINDS)
-    runs: list[_WayRun] = []
-    feature_rows: list[dict[str, object]] = []
-    for obj in read_osm(path, key_filter=("highway",)):
-        if obj.is_node():
-            kind = obj.tags.get("highway")
-            if kind in kinds and obj.location.valid():
-                tags = obj.tags
-                direction = tags.get(f"{kind}:direction") or tags.get("direction") or ""
-                feature_rows.append(
-                    {
-                        "kind": kind,
-                        "osm_id": obj.id,
-                        "lat": obj.location.lat,
-                        "lon": obj.location.lon,
-                        "direction": direction.strip().lower(),
-                        "crossing": (tags.get("crossing") or "").strip().lower(),
-                    }
-                )
-        elif obj.is_way():
-            tags = {t.k: t.v for t in obj.tags}
-            highway = tags.get("highway", "")
-            if highway not in drivable or tags.get("area") == "yes":
-                continue
-            if respect_access and _is_closed_to_cars(tags):
-                continue
-            ids, lats, lons, valid = [], [], [], []
-            for n in obj.nodes:
-                ids.append(n.ref)
-                ok = n.location.valid()
-                valid.append(ok)
-                lats.append(n.location.lat if ok else math.nan)
-                lons.append(n.location.lon if ok else math.nan)
-            ids_a = np.asarray(ids, dtype=np.int64)
-            lat_a = np.asarray(lats, dtype=np.float64)
-            lon_a = np.asarray(lons, dtype=np.float64)
-            valid_a = np.asarray(valid, dtype=bool)
-            oneway = parse_oneway(tags)
-            base = tags.get("maxspeed")
-            fwd = parse_maxspeed(tags.get("maxspeed:forward", base))
-            bwd = parse_maxspeed(tags.get("maxspeed:backward", base))
-            # split at nodes missing from the extract (ways clipped at its border)
-            bounds = np.flatnonzero(np.diff(np.concatenate([[0], valid_a.astype(np.int8), [0]])))
-            for lo, hi in zip(bounds[::2], bounds[1::2], strict=True):
-                if hi - lo >= 2:
-                    runs.append(
-                        _WayRun(
-                            way_id=obj.id,
-                            node_ids=ids_a[lo:hi],
-                            lat=lat_a[lo:hi],
-                            lon=lon_a[lo:hi],
-                            highway=highway,
-                            oneway=oneway,
-                            name=tags.get("name", ""),
-                            maxspeed_fwd=fwd,
-                            maxspeed_bwd=bwd,
-                        )
-                    )
-    return runs, feature_rows
-
-
-def _build(
-    runs: list[_WayRun],
-    feature_rows: list[dict[str, object]],
-    projection: LocalProjection,
-    default_maxspeed_kmh: Mapping[str, float] | None,
-) -> RoadMap:
-    """Split way runs at graph nodes into links and directed edges; place the point features."""
-    lengths = np.array([r.node_ids.size for r in runs])
-    all_ids = np.concatenate([r.node_ids for r in runs])
-    x_all, y_all = projection.to_xy(
-        np.concatenate([r.lat for r in runs]), np.concatenate([r.lon for r in runs])
-    )
-    run_start = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-
-    # graph nodes: run endpoints and nodes used more than once
-    uniq, counts = np.unique(all_ids, return_counts=True)
-    is_gn_id = counts >= 2
-    end_ids = np.concatenate([all_ids[run_start], all_ids[run_start + lengths - 1]])
-    is_gn_id[np.searchsorted(uniq, end_ids)] = True
-
-    # split loops (a piece from a node back to itself) at their middle vertex
-    changed = True
-    while changed:
-        changed = False
-        for k in range(len(runs)):
-            ids = all_ids[run_start[k] : run_start[k] + lengths[k]]
-            pos = np.flatnonzero(is_gn_id[np.searchsorted(uniq, ids)])
-            same = ids[pos[1:]] == ids[pos[:-1]]
-            for i, j in zip(pos[:-1][same], pos[1:][same], strict=True):
-                if j - i >= 2:
-                    is_gn_id[np.searchsorted(uniq, ids[(i + j) // 2])] = True
-                    changed = True
-
-    gn_ids = uniq[is_gn_id]
-    node_index_of_id = np.full(uniq.size, -1, dtype=np.int64)
-    node_index_of_id[is_gn_id] = np.arange(gn_ids.size)
-    node_x = np.zeros(gn_ids.size)
-    node_y = np.zeros(gn_ids.size)
-    all_node_idx = node_index_of_id[np.searchsorted(uniq, all_ids)]
-    has = all_node_idx >= 0
-    node_x[all_node_idx[has]] = x_all[has]
-    node_y[all_node_idx[has]] = y_all[has]
-
-    e_u: list[int] = []
-    e_v: list[int] = []
-    e_way: list[int] = []
-    e_hw: list[str] = []
-    e_name: list[str] = []
-    e_oneway: list[bool] = []
-    e_fwd: list[bool] = []
-    e_speed: list[float] = []
-    e_src: list[int] = []
-    e_rev: list[int] = []
-    e_link: list[int] = []
-    geo_xy: list[np.ndarray] = []
-    geo_ids: list[np.ndarray] = []
-    n_link = 0
-    for k, r in enumerate(runs):
-        lo = run_start[k]
-        ids = all_ids[lo : lo + lengths[k]]
-        xs = x_all[lo : lo + lengths[k]]
-        ys = y_all[lo : lo + lengths[k]]
-        nidx = all_node_idx[lo : lo + lengths[k]]
-        pos = np.flatnonzero(nidx >= 0)
-        for i, j in itertools.pairwise(pos):
-            if ids[i] == ids[j]:
-                continue  # zero-length repeat of one node
-            pxy = np.column_stack([xs[i : j + 1], ys[i : j + 1]])
-            pid = ids[i : j + 1]
-            step = np.hypot(*np.diff(pxy, axis=0).T)
-            keep = np.concatenate([[True], step > 1e-3])
-            keep[-1] = True
-            if keep.sum() < pxy.shape[0]:
-                pxy, pid = pxy[keep], pid[keep]
-                if pxy.shape[0] >= 3 and np.hypot(*(pxy[-1] - pxy[-2])) <= 1e-3:
-                    pxy = np.delete(pxy, -2, axis=0)
-                    pid = np.delete(pid, -2)
-            if pxy.shape[0] < 2 or np.hypot(*np.diff(pxy, axis=0).T).sum() < 1e-2:
-                continue
-            directions = [d for d in (1, -1) if r.oneway in (0, d)]
-            first_edge = len(e_u)
-            for d in directions:
-                u, v = (nidx[i], nidx[j]) if d == 1 else (nidx[j], nidx[i])
-                speed, src = r.maxspeed_fwd if d == 1 else r.maxspeed_bwd
-                defaults = default_maxspeed_kmh or {}
-                if src == MaxspeedSource.MISSING and r.highway in defaults:
-                    speed, src = float(defaults[r.highway]), MaxspeedSource.DEFAULT
-                e_u.append(int(u))
-                e_v.append(int(v))
-                e_way.append(r.way_id)
-                e_hw.append(r.highway)
-                e_name.append(r.name)
-                e_oneway.append(r.oneway != 0)
-                e_fwd.append(d == 1)
-                e_speed.append(speed)
-                e_src.append(int(src))
-                e_link.append(n_link)
-                geo_xy.append(pxy if d == 1 else pxy[::-1])
-                geo_ids.append(pid if d == 1 else pid[::-1])
-            if len(directions) == 2:
-                e_rev.extend([first_edge + 1, first_edge])
-            else:
-                e_rev.append(-1)
-            n_link += 1
-
-    if not e_u:
-        raise NoDrivableRoadsError("the drivable ways of the file have no usable geometry")
-    counts_v = np.array([g.shape[0] for g in geo_xy])
-    coord_ptr = np.concatenate([[0], np.cumsum(counts_v)]).astype(np.int64)
-    coords_xy = np.concatenate(geo_xy)
-    coords_osm = np.concatenate(geo_ids)
-    seg = np.hypot(*np.diff(coords_xy, axis=0).T)
-    seg = np.concatenate([[0.0], seg])
-    seg[coord_ptr[:-1]] = 0.0  # first vertex of each edge starts at s = 0
-    cums = np.cumsum(seg)
-    coords_s = cums - np.repeat(cums[coord_ptr[:-1]], counts_v)
-    edge_len = coords_s[coord_ptr[1:] - 1].copy()
-
-    edge_u = np.asarray(e_u, dtype=np.int64)
-    edge_v = np.asarray(e_v, dtype=np.int64)
-    edge_link = np.asarray(e_link, dtype=np.int64)
-    # branch count: number of links at each node (links of two-way roads counted once)
-    link_first = np.ones(edge_link.size, dtype=bool)
-    link_first[1:] = edge_link[1:] != edge_link[:-1]
-    branch = np.bincount(edge_u[link_first], minlength=gn_ids.size) + np.bincount(
-        edge_v[link_first], minlength=gn_ids.size
-    )
-
-    features = _place_features(
-        feature_rows, projection, gn_ids, coords_osm, coords_s, coord_ptr, uniq
-    )
-    return RoadMap(
-        projection=projection,
-        node_osm_id=gn_ids.astype(np.int64),
-        node_x=node_x,
-        node_y=node_y,
-        node_branch_count=branch.astype(np.int64),
-        edge_u=edge_u,
-        edge_v=edge_v,
-        edge_length_m=edge_len,
-        edge_way_id=np.asarray(e_way, dtype=np.int64),
-        edge_highway=np.asarray(e_hw, dtype=str),
-        edge_name=np.asarray(e_name, dtype=str),
-        edge_oneway=np.asarray(e_oneway, dtype=bool),
-        edge_forward=np.asarray(e_fwd, dtype=bool),
-        edge_maxspeed_kmh=np.asarray(e_speed, dtype=np.float64),
-        edge_maxspeed_source=np.asarray(e_src, dtype=np.int8),
-        edge_reverse=np.asarray(e_rev, dtype=np.int64),
-        edge_link=edge_link,
-        edge_coord_ptr=coord_ptr,
-        coords_xy=coords_xy,
-        coords_s_m=coords_s,
-        coords_osm_node=coords_osm.astype(np.int64),
-        features=features,
-    )
-
-
-def _place_features(
-    rows: list[dict[str, object]],
-    projection: LocalProjection,
-    gn_ids: np.ndarray,
-    coords_osm: np.ndarray,
-    coords_s: np.ndarray,
-    coord_ptr: np.ndarray,
-    road_node_ids: np.ndarray,
-) -> PointFeatures:
-    """Tie each feature node to the graph node and the directed edges it lies on."""
-    n = len(rows)
-    osm_id = np.array([r["osm_id"] for r in rows], dtype=np.int64)
-    lat = np.array([r["lat"] for r in rows], dtype=np.float64)
-    lon = np.array([r["lon"] for r in rows], dtype=np.float64)
-    x, y = projection.to_xy(lat, lon) if n else (np.zeros(0), np.zeros(0))
-    pos = np.searchsorted(gn_ids, osm_id)
-    pos_c = np.minimum(pos, max(gn_ids.size - 1, 0))
-    node = np.where(gn_ids[pos_c] == osm_id, pos_c, -1) if n else np.zeros(0, dtype=np.int64)
-    rpos = np.minimum(np.searchsorted(road_node_ids, osm_id), road_node_ids.size - 1)
-    on_road = road_node_ids[rpos] == osm_id if n else np.zeros(0, dtype=bool)
-    order = np.argsort(osm_id)
-    sorted_ids = osm_id[order]
-    if n:
-        vpos = np.minimum(np.searchsorted(sorted_ids, coords_osm), n - 1)
-        hit = sorted_ids[vpos] == coords_osm
-    else:
-        vpos = np.zeros(coords_osm.size, dtype=np.int64)
-        hit = np.zeros(coords_osm.size, dtype=bool)
-    vertex_edge = np.repeat(np.arange(coord_ptr.size - 1), np.diff(coord_ptr))
-    return PointFeatures(
-        kind=np.array([r["kind"] for r in rows], dtype=str).reshape(n),
-        osm_id=osm_id,
-        x=np.asarray(x, dtype=np.float64).reshape(n),
-        y=np.asarray(y, dtype=np.float64).reshape(n),
-        lat=lat,
-        lon=lon,
-        node=np.asarray(node, dtype=np.int64),
-        on_road=np.asarray(on_road, dtype=bool),
-        direction=np.array([r["direction"] for r in rows], dtype=str).reshape(n),
-        crossing=np.array([r["crossing"] for r in rows], dtype=str).reshape(n),
-        placement_feature=order[vpos[hit]].astype(np.int64),
-        placement_edge=vertex_edge[hit].astype(np.int64),
-        placement_offset_m=coords_s[hit].astype(np.float64),
-    )

@@ -2,7 +2,7 @@
 
 The semantic features and the map renders look *along the route*: "the next traffic light on the
 route", "the route heading 50 m ahead", "the past and the future route". The matcher gives each
-chain of fixes a :class:`~semdrive.maps.matching.Route` (its edge sequence) and each row a route
+chain of fixes a :class:`~semdrive.maps.match_result.Route` (its edge sequence) and each row a route
 coordinate; this module turns that into a :class:`RoutePath` (vertices + arc length, so positions
 ahead are one ``searchsorted`` away) and a :class:`RouteTrack` (which path each row is on, where).
 
@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from semdrive.maps.matching import MatchResult, RowMatch
+from semdrive.maps.match_result import MatchResult, RowMatch
 from semdrive.maps.roadmap import RoadMap
 
 #: Length (m) over which the heading of an arm at a node is measured (node -> point this far

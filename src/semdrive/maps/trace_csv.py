@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from semdrive.maps.matching import MapMatcher, MatcherConfig, MatchStatus, RowMatch
+from semdrive.maps.match_result import MatchStatus, RowMatch
+from semdrive.maps.matching import MapMatcher, MatcherConfig
 from semdrive.maps.roadmap import RoadMap
 
 log = logging.getLogger(__name__)
