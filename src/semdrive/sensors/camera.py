@@ -1,10 +1,10 @@
 """The front camera of the embedded world: an RGB render plus a per-pixel label image.
 
-A pinhole camera at the ego pose renders a ``StaticScene`` and the dynamic agents with
-a painter's-algorithm rasteriser on numpy + OpenCV. Every draw call writes a *draw id*
-into one int32 image; at the end the ids are looked up in a per-frame table of colours
-and Cityscapes train ids, so the RGB image and the label image come from the same
-polygons and always agree.
+A pinhole camera at the ego pose renders a ``StaticScene`` and the dynamic agents (their
+shapes: ``semdrive.sensors.agents``) with a painter's-algorithm rasteriser on numpy +
+OpenCV. Every draw call writes a *draw id* into one int32 image; at the end the ids are
+looked up in a per-frame table of colours and Cityscapes train ids, so the RGB image and
+the label image come from the same polygons and always agree.
 
 Order of drawing:
 1. background: a sky gradient above the horizon, terrain below (per-row ids);
@@ -26,26 +26,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import TypeAlias
 
 import cv2
 import numpy as np
 
 from semdrive.sensors import labels as L
-from semdrive.sensors.scene import (
-    LAMP_GREEN,
-    LAMP_LIT_RGB,
-    LAMP_OFF_RGB,
-    LAMP_RED,
-    LAMP_YELLOW,
-    StaticScene,
-    _concat_ranges,
-)
+from semdrive.sensors.agents import Polys, agent_polygons
+from semdrive.sensors.lamps import LAMP_GREEN, LAMP_LIT_RGB, LAMP_OFF_RGB, LAMP_RED, LAMP_YELLOW
+from semdrive.sensors.scene import StaticScene
+from semdrive.sensors.scene.geometry import concat_ranges
 from semdrive.world.state import AgentState
 
 _SHIFT = 4  # sub-pixel bits of the OpenCV fill calls
 _SCALE = float(1 << _SHIFT)
-_SUN = np.array([0.35, -0.94, 0.0])
 _SKY_TOP = np.array([92, 138, 204], np.float32)
 _SKY_HORIZON = np.array([196, 212, 228], np.float32)
 _TERRAIN = np.array([112, 120, 84], np.float32)
@@ -93,257 +86,6 @@ def sample_photometric(rng: np.random.Generator, jitter: float = 0.15) -> dict[s
         "colour_b": float(np.exp(rng.normal(0.0, 0.3 * j))),
         "noise_std": float(abs(rng.normal(0.0, 20.0 * j))),
     }
-
-
-# ----------------------------------------------------------------- agent templates
-
-
-def _quad_x(x: float, y0: float, y1: float, z0: float, z1: float) -> np.ndarray:
-    return np.array([[x, y0, z0], [x, y1, z0], [x, y1, z1], [x, y0, z1]])
-
-
-def _quad_y(y: float, x0: float, x1: float, z0: float, z1: float) -> np.ndarray:
-    return np.array([[x0, y, z0], [x1, y, z0], [x1, y, z1], [x0, y, z1]])
-
-
-_Colour: TypeAlias = tuple[str, object]  # ("body", brightness factor) | ("fixed", rgb)
-_Face: TypeAlias = tuple[np.ndarray, tuple[float, float, float], bool]
-# world vertices, polygon offsets, colours, labels, painter's depth of each polygon
-_Polys: TypeAlias = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-
-
-def _box(
-    x0: float, x1: float, y0: float, y1: float, z0: float, z1: float, *, top: bool = True
-) -> list[_Face]:
-    """Faces (verts, normal, is_top) of an axis-aligned box in the agent's local frame."""
-    faces = [
-        (_quad_x(x1, y0, y1, z0, z1), (1.0, 0.0, 0.0), False),
-        (_quad_x(x0, y0, y1, z0, z1), (-1.0, 0.0, 0.0), False),
-        (_quad_y(y1, x0, x1, z0, z1), (0.0, 1.0, 0.0), False),
-        (_quad_y(y0, x0, x1, z0, z1), (0.0, -1.0, 0.0), False),
-    ]
-    if top:
-        t = np.array([[x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]])
-        faces.append((t, (0.0, 0.0, 1.0), True))
-    return faces
-
-
-_EPS = 0.004  # decals sit this far (in normalised units) in front of their face
-_DARK = (28, 28, 30)
-_GLASS = (44, 54, 68)
-_REAR_LIGHT = (176, 18, 18)
-_HEAD_LIGHT = (228, 228, 206)
-_SKIN = (222, 178, 146)
-_TROUSERS = (46, 48, 66)
-
-
-class _Template:
-    """Polygons of one agent kind in normalised local units (x along, y left, z up)."""
-
-    def __init__(self) -> None:
-        self.verts: list[np.ndarray] = []  # (8, 3) each, padded
-        self.billboard: list[bool] = []
-        self.normal: list[tuple[float, float, float]] = []
-        self.colour: list[_Colour] = []
-        self.label: list[int] = []  # -1 = the agent kind's label
-        self.group: list[int] = []  # sub-box index (its own painter's group)
-        self.boxes: list[tuple[float, float, float, float]] = []  # footprint per sub-box
-
-    def sub_box(self, x0: float, x1: float, y0: float, y1: float) -> int:
-        self.boxes.append((x0, x1, y0, y1))
-        return len(self.boxes) - 1
-
-    def add(
-        self,
-        verts: np.ndarray | Sequence[Sequence[float]],
-        normal: Sequence[float],
-        colour: _Colour,
-        *,
-        label: int = -1,
-        group: int = 0,
-        billboard: bool = False,
-    ) -> None:
-        v = np.asarray(verts, np.float64)
-        pad = np.concatenate([v, np.repeat(v[-1:], 8 - len(v), axis=0)])
-        self.verts.append(pad)
-        self.normal.append(tuple(normal))
-        self.colour.append(colour)
-        self.label.append(label)
-        self.group.append(group)
-        self.billboard.append(billboard)
-
-    def add_box(
-        self,
-        box: tuple[float, float, float, float, float, float],
-        colour_side: _Colour,
-        colour_top: _Colour,
-        *,
-        group: int = 0,
-        top: bool = True,
-    ) -> None:
-        for v, n, is_top in _box(*box, top=top):
-            self.add(v, n, colour_top if is_top else colour_side, group=group)
-
-    def freeze(self) -> _Template:
-        self.v = np.stack(self.verts)  # (P, 8, 3)
-        self.n = np.array(self.normal, np.float64)
-        self.lab = np.array(self.label, np.int16)
-        self.grp = np.array(self.group, np.int64)
-        self.bb = np.array(self.billboard, bool)
-        self.factor = np.array([c[1] if c[0] == "body" else 0.0 for c in self.colour])
-        self.fixed = np.array(
-            [c[1] if c[0] == "fixed" else (0, 0, 0) for c in self.colour], np.float32
-        )
-        self.is_body = np.array([c[0] == "body" for c in self.colour])
-        self.bx = np.array(self.boxes, np.float64)
-        return self
-
-
-def _lights(
-    t: _Template, z0: float, z1: float, group: int, xf: float = 0.5, xb: float = -0.5
-) -> None:
-    for y0, y1 in ((-0.45, -0.3), (0.3, 0.45)):
-        t.add(_quad_x(xb - _EPS, y0, y1, z0, z1), (-1, 0, 0), ("fixed", _REAR_LIGHT), group=group)
-        t.add(_quad_x(xf + _EPS, y0, y1, z0, z1), (1, 0, 0), ("fixed", _HEAD_LIGHT), group=group)
-
-
-def _bands(t: _Template, x0: float, x1: float, z1: float, group: int) -> None:
-    """Dark lower band (wheels and shadow) on the four sides of a body."""
-    t.add(_quad_x(x1 + _EPS, -0.5, 0.5, 0, z1), (1, 0, 0), ("fixed", _DARK), group=group)
-    t.add(_quad_x(x0 - _EPS, -0.5, 0.5, 0, z1), (-1, 0, 0), ("fixed", _DARK), group=group)
-    t.add(_quad_y(0.5 + _EPS, x0, x1, 0, z1), (0, 1, 0), ("fixed", _DARK), group=group)
-    t.add(_quad_y(-0.5 - _EPS, x0, x1, 0, z1), (0, -1, 0), ("fixed", _DARK), group=group)
-
-
-def _car() -> _Template:
-    t = _Template()
-    g = t.sub_box(-0.5, 0.5, -0.5, 0.5)
-    t.add_box((-0.5, 0.5, -0.5, 0.5, 0.0, 0.52), ("body", 1.0), ("body", 0.92), group=g)
-    _bands(t, -0.5, 0.5, 0.16, g)
-    _lights(t, 0.3, 0.44, g)
-    t.add_box((-0.38, 0.2, -0.44, 0.44, 0.52, 1.0), ("fixed", _GLASS), ("body", 0.6), group=g)
-    return t.freeze()
-
-
-def _truck() -> _Template:
-    t = _Template()
-    cab = t.sub_box(0.3, 0.5, -0.5, 0.5)
-    cargo = t.sub_box(-0.5, 0.3, -0.5, 0.5)
-    t.add_box((0.3, 0.5, -0.5, 0.5, 0.0, 0.8), ("body", 1.0), ("body", 0.7), group=cab)
-    t.add(_quad_x(0.5 + _EPS, -0.45, 0.45, 0.5, 0.75), (1, 0, 0), ("fixed", _GLASS), group=cab)
-    for y, ny in ((0.5 + _EPS, 1), (-0.5 - _EPS, -1)):
-        t.add(_quad_y(y, 0.36, 0.47, 0.5, 0.75), (0, ny, 0), ("fixed", _GLASS), group=cab)
-    t.add(_quad_x(0.5 + 2 * _EPS, -0.5, 0.5, 0.0, 0.14), (1, 0, 0), ("fixed", _DARK), group=cab)
-    for y0, y1 in ((-0.45, -0.3), (0.3, 0.45)):
-        t.add(
-            _quad_x(0.5 + 2 * _EPS, y0, y1, 0.18, 0.26),
-            (1, 0, 0),
-            ("fixed", _HEAD_LIGHT),
-            group=cab,
-        )
-    t.add_box(
-        (-0.5, 0.3, -0.46, 0.46, 0.0, 0.15),
-        ("fixed", _DARK),
-        ("fixed", _DARK),
-        group=cargo,
-        top=False,
-    )
-    t.add_box((-0.5, 0.28, -0.5, 0.5, 0.15, 1.0), ("body", 1.25), ("body", 0.85), group=cargo)
-    for y0, y1 in ((-0.45, -0.32), (0.32, 0.45)):
-        t.add(
-            _quad_x(-0.5 - _EPS, y0, y1, 0.17, 0.24),
-            (-1, 0, 0),
-            ("fixed", _REAR_LIGHT),
-            group=cargo,
-        )
-    return t.freeze()
-
-
-def _bus() -> _Template:
-    t = _Template()
-    g = t.sub_box(-0.5, 0.5, -0.5, 0.5)
-    t.add_box((-0.5, 0.5, -0.5, 0.5, 0.0, 1.0), ("body", 1.0), ("body", 0.72), group=g)
-    _bands(t, -0.5, 0.5, 0.1, g)
-    for y, ny in ((0.5 + _EPS, 1), (-0.5 - _EPS, -1)):
-        t.add(_quad_y(y, -0.45, 0.44, 0.42, 0.86), (0, ny, 0), ("fixed", _GLASS), group=g)
-    t.add(_quad_x(0.5 + _EPS, -0.45, 0.45, 0.36, 0.9), (1, 0, 0), ("fixed", _GLASS), group=g)
-    t.add(_quad_x(-0.5 - _EPS, -0.4, 0.4, 0.55, 0.86), (-1, 0, 0), ("fixed", _GLASS), group=g)
-    _lights(t, 0.16, 0.24, g)
-    return t.freeze()
-
-
-def _person_parts(t: _Template, z_base: float, label: int, group: int, *, legs: bool) -> None:
-    """Billboard body in metres for a 0.5 m wide, 1.75 m tall reference person."""
-    z_legs = 0.0 if legs else z_base + 0.38  # a rider's legs start at the pedals
-    t.add(
-        [
-            [-0.14, 0, z_legs],
-            [0.14, 0, z_legs],
-            [0.14, 0, z_base + 0.86],
-            [-0.14, 0, z_base + 0.86],
-        ],
-        (0, 0, 0),
-        ("fixed", _TROUSERS),
-        label=label,
-        group=group,
-        billboard=True,
-    )
-    t.add(
-        [
-            [-0.21, 0, z_base + 0.8],
-            [0.21, 0, z_base + 0.8],
-            [0.19, 0, z_base + 1.45],
-            [-0.19, 0, z_base + 1.45],
-        ],
-        (0, 0, 0),
-        ("body", 1.0),
-        label=label,
-        group=group,
-        billboard=True,
-    )
-    a = (np.arange(8) + 0.5) * (2 * np.pi / 8)
-    head = np.column_stack([0.11 * np.cos(a), np.zeros(8), z_base + 1.58 + 0.13 * np.sin(a)])
-    t.add(head, (0, 0, 0), ("fixed", _SKIN), label=label, group=group, billboard=True)
-
-
-def _person() -> _Template:
-    t = _Template()
-    g = t.sub_box(-0.5, 0.5, -0.5, 0.5)
-    _person_parts(t, 0.0, L.PERSON, g, legs=True)
-    return t.freeze()
-
-
-def _two_wheeler(motor: bool) -> _Template:
-    """Two wheels and a frame in the vertical plane along the heading, plus the rider.
-
-    Normalised by length and height (bike + rider, SUMO's vType height): the wheels are
-    ~0.34 m in radius for a 1.7 m long, 1.75 m tall bicycle.
-    """
-    t = _Template()
-    g = t.sub_box(-0.5, 0.5, -0.5, 0.5)
-    a = (np.arange(8) + 0.5) * (2 * np.pi / 8)
-    for xc in (-0.3, 0.3):
-        wheel = np.column_stack([xc + 0.2 * np.cos(a), np.zeros(8), 0.19 + 0.19 * np.sin(a)])
-        t.add(wheel, (0, 0, 0), ("fixed", _DARK), group=g)
-    if motor:
-        t.add_box((-0.32, 0.32, -0.22, 0.22, 0.14, 0.36), ("body", 1.0), ("body", 0.8), group=g)
-    else:
-        frame = [[-0.3, 0, 0.19], [0.3, 0, 0.19], [0.26, 0, 0.34], [-0.12, 0, 0.34]]
-        t.add(frame, (0, 0, 0), ("body", 1.0), group=g)
-    _person_parts(t, 0.12, L.RIDER, g, legs=False)
-    return t.freeze()
-
-
-_TEMPLATES: dict[str, _Template] = {
-    "car": _car(),
-    "truck": _truck(),
-    "bus": _bus(),
-    "train": _bus(),
-    "tram": _bus(),
-    "motorcycle": _two_wheeler(True),
-    "bicycle": _two_wheeler(False),
-    "person": _person(),
-}
 
 
 # ----------------------------------------------------------------------- clipping
@@ -567,13 +309,36 @@ class CameraRenderer:
         fwd = np.array([math.cos(heading_rad), math.sin(heading_rad)])
         cells, cell_near = self._visible_cells(x, y, fwd)
         buf = self._base_ids.copy()
+        self._draw_ground(buf, cells, cell_near, cam, rot)
+        polys = self._frame_polygons(cells, cam, fwd, agents, signal_states)
+        table_rgb, table_label = self._draw_solids(buf, polys, cam, rot)
+        # colour maps commute with the id look-up: apply them to the table, not the image
+        table = self._photometric_table(table_rgb, photometric)
+        img = table[buf]
+        noise = float(photometric.get("noise_std", 0.0)) if photometric else 0.0
+        if noise > 0:
+            gen = rng if rng is not None else np.random.default_rng(0)
+            n = gen.standard_normal(img.shape, dtype=np.float32) * noise
+            img = np.clip(img + n, 0, 255).astype(np.uint8)
+        return img, table_label[buf]
 
-        # ground layers ---------------------------------------------------------
+    def _draw_ground(
+        self,
+        buf: np.ndarray,
+        cells: np.ndarray,
+        cell_near: np.ndarray,
+        cam: np.ndarray,
+        rot: np.ndarray,
+    ) -> None:
+        """Fill the ground layers of the visible cells into ``buf``, one call per layer.
+
+        Each layer is filled with one id and then remapped to its per-row (hazed) id.
+        """
         g = self.scene.ground
         if len(cells):
             cr = g.cell_rstart
             counts = cr[cells + 1] - cr[cells]
-            rings = _concat_ranges(cr[cells], counts)
+            rings = concat_ranges(cr[cells], counts)
             layer = g.ring_layer[rings].astype(np.int64)
             near = np.repeat(cell_near, counts)
             keep = near <= g.layer_lod_f[layer] * self.fx
@@ -581,7 +346,7 @@ class CameraRenderer:
             if len(rings):
                 rs = g.ring_start
                 vc = rs[rings + 1] - rs[rings]
-                xy = g.xy[_concat_ranges(rs[rings], vc)]
+                xy = g.xy[concat_ranges(rs[rings], vc)]
                 world = np.column_stack([xy, np.zeros(len(xy))])
                 pix, start = self._project(world, np.concatenate([[0], np.cumsum(vc)]), cam, rot)
                 ok = np.diff(start) >= 3
@@ -594,42 +359,51 @@ class CameraRenderer:
                         cv2.fillPoly(buf, polys, self._g0 + li, cv2.LINE_8, _SHIFT)
         is_ground = (buf >= self._g0) & (buf < self._g0 + self._n_layers)
         buf += self._row_offset * is_ground  # ground ids -> per-row (hazed) ground ids
-        next_id = self._g0 + self._n_layers
 
-        # solids ----------------------------------------------------------------
+    def _frame_polygons(
+        self,
+        cells: np.ndarray,
+        cam: np.ndarray,
+        fwd: np.ndarray,
+        agents: Sequence[AgentState],
+        signal_states: Mapping[str, str],
+    ) -> Polys:
+        """The visible static solids followed by the visible agents."""
         world, start, colour, label, depth = self._gather_solids(cells, cam, fwd, signal_states)
-        aw = self._agents(agents, cam, fwd)
+        aw = agent_polygons(agents, cam, fwd, self._in_view)
         if aw is not None:
             world = np.concatenate([world, aw[0]])
             start = np.concatenate([start, aw[1][1:] + start[-1]])
             colour = np.concatenate([colour, aw[2]])
             label = np.concatenate([label, aw[3]])
             depth = np.concatenate([depth, aw[4]])
-        table_rgb = self._static_rgb
-        table_label = self._static_label
-        if len(depth):
-            # distance haze towards the horizon colour
-            w = (1.0 - np.exp(-depth / self.haze_distance_m)).astype(np.float32)[:, None]
-            colour = colour * (1 - w) + _HAZE * w
-            pix, start = self._project(world, start, cam, rot)
-            order = np.argsort(-depth, kind="stable")
-            order = order[(start[order + 1] - start[order]) >= 3]
-            lo = start[order].tolist()
-            hi = start[order + 1].tolist()
-            fill = cv2.fillConvexPoly
-            for k, a, b in zip((order + next_id).tolist(), lo, hi, strict=True):
-                fill(buf, pix[a:b], k, cv2.LINE_8, _SHIFT)
-            table_rgb = np.concatenate([table_rgb, colour.astype(np.float32)])
-            table_label = np.concatenate([table_label, label.astype(np.uint8)])
-        # colour maps commute with the id look-up: apply them to the table, not the image
-        table = self._photometric_table(table_rgb, photometric)
-        img = table[buf]
-        noise = float(photometric.get("noise_std", 0.0)) if photometric else 0.0
-        if noise > 0:
-            gen = rng if rng is not None else np.random.default_rng(0)
-            n = gen.standard_normal(img.shape, dtype=np.float32) * noise
-            img = np.clip(img + n, 0, 255).astype(np.uint8)
-        return img, table_label[buf]
+        return world, start, colour, label, depth
+
+    def _draw_solids(
+        self, buf: np.ndarray, polys: Polys, cam: np.ndarray, rot: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Fill the polygons far to near into ``buf`` with ids after the static ones.
+
+        Returns the frame's id tables: colour (hazed by distance) and train id per id.
+        """
+        world, start, colour, label, depth = polys
+        if not len(depth):
+            return self._static_rgb, self._static_label
+        next_id = self._g0 + self._n_layers
+        # distance haze towards the horizon colour
+        w = (1.0 - np.exp(-depth / self.haze_distance_m)).astype(np.float32)[:, None]
+        colour = colour * (1 - w) + _HAZE * w
+        pix, start = self._project(world, start, cam, rot)
+        order = np.argsort(-depth, kind="stable")
+        order = order[(start[order + 1] - start[order]) >= 3]
+        lo = start[order].tolist()
+        hi = start[order + 1].tolist()
+        fill = cv2.fillConvexPoly
+        for k, a, b in zip((order + next_id).tolist(), lo, hi, strict=True):
+            fill(buf, pix[a:b], k, cv2.LINE_8, _SHIFT)
+        table_rgb = np.concatenate([self._static_rgb, colour.astype(np.float32)])
+        table_label = np.concatenate([self._static_label, label.astype(np.uint8)])
+        return table_rgb, table_label
 
     def _gather_solids(
         self,
@@ -637,7 +411,7 @@ class CameraRenderer:
         cam: np.ndarray,
         fwd: np.ndarray,
         signal_states: Mapping[str, str],
-    ) -> _Polys:
+    ) -> Polys:
         """Visible static polygons: world vertices, offsets, colour, label, group depth."""
         s = self.scene.solids
         empty = (
@@ -650,7 +424,7 @@ class CameraRenderer:
         if len(cells) == 0:
             return empty
         cg = s.cell_gstart
-        groups = _concat_ranges(cg[cells], cg[cells + 1] - cg[cells])
+        groups = concat_ranges(cg[cells], cg[cells + 1] - cg[cells])
         if len(groups) == 0:
             return empty
         a = s.group_a[groups]
@@ -670,7 +444,7 @@ class CameraRenderer:
             return empty
         ps = s.group_pstart
         pcount = ps[groups + 1] - ps[groups]
-        pidx = _concat_ranges(ps[groups], pcount)
+        pidx = concat_ranges(ps[groups], pcount)
         pg = np.repeat(np.arange(len(groups)), pcount)
         nrm = s.poly_normal[pidx]
         to_cam = cam - s.poly_point[pidx]
@@ -683,7 +457,7 @@ class CameraRenderer:
             return empty
         vstart = s.poly_start[pidx]
         vcount = s.poly_start[pidx + 1] - vstart
-        vidx = _concat_ranges(vstart, vcount)
+        vidx = concat_ranges(vstart, vcount)
         vg = np.repeat(pg, vcount)
         world = s.xyz[vidx].copy()
         u = s.u[vidx]
@@ -719,99 +493,6 @@ class CameraRenderer:
                 m = sel & (kind == colour)
                 out[m] = LAMP_LIT_RGB[colour] if lit[colour] else LAMP_OFF_RGB[colour]
         return out
-
-    def _agents(
-        self, agents: Sequence[AgentState], cam: np.ndarray, fwd: np.ndarray
-    ) -> _Polys | None:
-        """Polygons of the visible agents, vectorised per kind over a template."""
-        if not agents:
-            return None
-        by_kind: dict[str, list[AgentState]] = {}
-        for ag in agents:
-            by_kind.setdefault(ag.kind if ag.kind in _TEMPLATES else "car", []).append(ag)
-        out_w, out_c, out_l, out_d = [], [], [], []
-        for kind, group in by_kind.items():
-            tpl = _TEMPLATES[kind]
-            arr = np.array(
-                [
-                    (a.x, a.y, a.heading_rad, a.length_m, a.width_m, a.height_m, *a.colour_rgb)
-                    for a in group
-                ],
-                np.float64,
-            )
-            cx, cy, hd = arr[:, 0], arr[:, 1], arr[:, 2]
-            dims = arr[:, 3:6]
-            body = arr[:, 6:9].astype(np.float32)
-            dx, dy = cx - cam[0], cy - cam[1]
-            dist = np.hypot(dx, dy)
-            radius = 0.5 * np.hypot(dims[:, 0], dims[:, 1])
-            ch, sh = np.cos(hd), np.sin(hd)
-            # camera in each agent's local frame (the ego itself contains the camera)
-            lx = -dx * ch - dy * sh
-            ly = dx * sh - dy * ch
-            ego = (np.abs(lx) <= dims[:, 0] / 2) & (np.abs(ly) <= dims[:, 1] / 2)
-            vis = self._in_view(dx, dy, dist, radius, fwd) & ~ego
-            if not vis.any():
-                continue
-            cx, cy, dx, dy, dims, body = cx[vis], cy[vis], dx[vis], dy[vis], dims[vis], body[vis]
-            ch, sh, lx, ly, dist = ch[vis], sh[vis], lx[vis], ly[vis], dist[vis]
-            n_a = len(cx)
-            bbm = tpl.bb
-            v = np.empty((n_a, *tpl.v.shape))  # (A, P, 8, 3)
-            v[:, ~bbm] = tpl.v[None, ~bbm] * dims[:, None, None, :]
-            # billboards are in metres for a 0.5 m wide, 1.75 m tall reference person
-            usc = dims[:, 1] / 0.5 if kind == "person" else np.ones(n_a)
-            tb = tpl.v[bbm]  # (Pb, 8, 3)
-            vb = np.zeros((n_a, *tb.shape))
-            vb[..., 0] = tb[None, :, :, 0] * usc[:, None, None]
-            vb[..., 2] = tb[None, :, :, 2] * (dims[:, 2] / 1.75)[:, None, None]
-            v[:, bbm] = vb
-            wx = cx[:, None, None] + v[..., 0] * ch[:, None, None] - v[..., 1] * sh[:, None, None]
-            wy = cy[:, None, None] + v[..., 0] * sh[:, None, None] + v[..., 1] * ch[:, None, None]
-            if bbm.any():
-                inv = 1.0 / np.maximum(dist, 1e-6)
-                px, py = -dy * inv, dx * inv
-                ub = vb[..., 0]
-                wx[:, bbm] = cx[:, None, None] + ub * px[:, None, None]
-                wy[:, bbm] = cy[:, None, None] + ub * py[:, None, None]
-            world = np.stack([wx, wy, v[..., 2]], axis=-1)  # (A, P, 8, 3)
-            nx = tpl.n[None, :, 0] * ch[:, None] - tpl.n[None, :, 1] * sh[:, None]
-            ny = tpl.n[None, :, 0] * sh[:, None] + tpl.n[None, :, 1] * ch[:, None]
-            nz = np.broadcast_to(tpl.n[None, :, 2], nx.shape)
-            centre = world.mean(axis=2)
-            facing = (
-                nx * (cam[0] - centre[..., 0])
-                + ny * (cam[1] - centre[..., 1])
-                + nz * (cam[2] - centre[..., 2])
-            )
-            keep = (facing > 0) | ~tpl.n.any(axis=1)[None, :]
-            # colours: body colour x factor x sun shading for the sides
-            shade = 0.8 + 0.2 * np.clip(nx * _SUN[0] + ny * _SUN[1], 0.0, 1.0)
-            shade = np.where(nz > 0.5, 1.0, shade)
-            col = np.where(
-                tpl.is_body[None, :, None],
-                body[:, None, :] * (tpl.factor[None, :, None] * shade[..., None]),
-                tpl.fixed[None, :, :] * shade[..., None],
-            )
-            col = np.clip(col, 0, 255)
-            lab = np.where(tpl.lab < 0, L.AGENT_KIND_LABELS.get(kind, L.CAR), tpl.lab)
-            lab = np.broadcast_to(lab[None, :], keep.shape)
-            # depth of each sub-box: closest point of its footprint to the camera
-            bx = tpl.bx
-            qx = np.clip(lx[:, None], bx[None, :, 0] * dims[:, 0:1], bx[None, :, 1] * dims[:, 0:1])
-            qy = np.clip(ly[:, None], bx[None, :, 2] * dims[:, 1:2], bx[None, :, 3] * dims[:, 1:2])
-            dsub = np.hypot(lx[:, None] - qx, ly[:, None] - qy)  # (A, n_sub)
-            dep = dsub[:, tpl.grp]  # (A, P)
-            out_w.append(world[keep].reshape(-1, 3))
-            out_c.append(col[keep].astype(np.float32))
-            out_l.append(lab[keep].astype(np.uint8))
-            out_d.append(dep[keep])
-        if not out_w:
-            return None
-        world = np.concatenate(out_w)
-        n_poly = len(world) // 8
-        start = np.arange(n_poly + 1, dtype=np.int64) * 8
-        return world, start, np.concatenate(out_c), np.concatenate(out_l), np.concatenate(out_d)
 
     @staticmethod
     def _photometric_table(table: np.ndarray, params: Mapping[str, float] | None) -> np.ndarray:
