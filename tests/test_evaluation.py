@@ -192,6 +192,11 @@ def test_claims_hold_only_beyond_the_seeds_spread() -> None:
     table.loc[table.Model == "humanlike", "S H ↑"] = 27.0
     gan = {v["claim"]: v for v in claim_verdicts(table)}["the GAN raises human-likeness"]
     assert gan["verdict"] == "does not hold"
+    # a metric a small world could not measure (no samples) gives no verdict, not an error
+    table.loc[table.Model == "camera", "S A_δ ↓"] = None
+    claims = {v["claim"] for v in claim_verdicts(table)}
+    assert "maps improve steering over the camera only" not in claims
+    assert "the GAN raises human-likeness" in claims
 
 
 def test_the_upper_reference_adds_the_can_speed_at_t() -> None:

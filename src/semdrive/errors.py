@@ -54,10 +54,13 @@ def reported_as_one_line() -> Iterator[None]:
         raise SystemExit(EXIT_USER_ERROR) from None
 
 
-def one_handler_per_record(names: Sequence[str] = ("lightning.pytorch", "mlflow")) -> None:
-    """Libraries that add their own stream handler (Lightning when imported before logging was
-    configured) print every record twice once Hydra's root handler exists: let them use the
-    root's handler only."""
+def one_handler_per_record(
+    names: Sequence[str] = ("lightning", "lightning.pytorch", "mlflow"),
+) -> None:
+    """Libraries that add their own stream handler at import (``lightning`` always, Lightning's
+    trainer and MLflow when imported before logging was configured) print every record twice
+    once the command's root handler exists: let them use the root's handler only. Called where
+    a Trainer is made, after the import."""
     if not logging.getLogger().handlers:
         return
     for name in names:
@@ -81,7 +84,6 @@ def hydra_entry(config_name: str, task: Callable[[DictConfig], object]) -> Calla
 
     @hydra.main(config_path=str(conf_dir()), config_name=config_name, version_base="1.3")
     def _main(cfg: DictConfig) -> None:
-        one_handler_per_record()
         with reported_as_one_line():
             task(cfg)
 

@@ -154,8 +154,13 @@ def claim_verdicts(table: pd.DataFrame) -> list[dict[str, Any]]:
     verdicts = []
     for claim in CLAIMS:
         column, sign = claim.column, 1.0 if claim.higher_is_better else -1.0
-        present = [m for m in claim.better if m in rows.index]
-        if not present or claim.than not in rows.index:
+
+        def measured(model: str, column: str = column) -> bool:
+            return model in rows.index and pd.notna(rows.at[model, column])
+
+        # a subset without samples (a small world) leaves a metric unmeasured: no verdict
+        present = [m for m in claim.better if measured(m)]
+        if not present or not measured(claim.than):
             continue
         # the best of the candidate models is the one the claim is about
         a = max(present, key=lambda m: sign * float(rows.at[m, column]))

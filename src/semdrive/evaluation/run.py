@@ -24,6 +24,7 @@ from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
 from semdrive.dataset.datamodule import ShardDataModule
+from semdrive.errors import one_handler_per_record
 from semdrive.evaluation.drivelets import DriveletClusters, drivelets
 from semdrive.evaluation.metrics import evaluation_metrics, flat_metrics
 from semdrive.evaluation.predict import prediction_table
@@ -65,6 +66,7 @@ def predict(
     """``Trainer.predict`` of the checkpoint over the test split, on the training config's
     accelerator (a GPU where there is one) and one device: the table needs every batch in one
     process (a multi-GPU predict would split them across ranks)."""
+    one_handler_per_record()
     trainer = L.Trainer(
         accelerator=str(cfg.trainer.accelerator),
         devices=1,

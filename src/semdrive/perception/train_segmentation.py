@@ -25,6 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader
 
 from semdrive.contracts import NUM_CLASSES
+from semdrive.errors import one_handler_per_record
 from semdrive.io import write_json
 from semdrive.perception.segmentation import (
     SegmentationFrames,
@@ -64,6 +65,7 @@ def _fit(
     cfg: DictConfig,
 ) -> float:
     """Run the Lightning fit loop; returns the wall time in seconds."""
+    one_handler_per_record()
     train = cfg.train
     generator = torch.Generator().manual_seed(int(cfg.seed))
     train_loader = DataLoader(

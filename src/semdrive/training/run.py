@@ -19,6 +19,7 @@ from lightning.pytorch.callbacks import EarlyStopping, LearningRateMonitor, Mode
 from lightning.pytorch.loggers import MLFlowLogger
 from omegaconf import DictConfig, OmegaConf
 
+from semdrive.errors import one_handler_per_record
 from semdrive.experiment import RUN_ID_FILE, prepare, read_run_id
 from semdrive.io import write_json
 
@@ -67,6 +68,7 @@ def training_callbacks(cfg: DictConfig, checkpoint_dir: Path) -> list[L.Callback
 
 def train(cfg: DictConfig) -> dict[str, float]:
     """Fit one experiment; return the final logged metrics."""
+    one_handler_per_record()
     cfg, datamodule, module = prepare(cfg)
     checkpoint_dir = Path(cfg.checkpoint_dir)
     checkpoint_dir.mkdir(parents=True, exist_ok=True)
