@@ -3,22 +3,26 @@
 # minutes (params.yaml). Every command takes only `world=` (and the experiment and seed): the
 # world's config (conf/world/<world>.yaml, its `pipeline` node) sizes every stage, and the
 # paths follow from its name (data/<world>/, checkpoints/<world>/, reports/<world>/). Code
-# deps are whole packages, so a stage cannot miss code it runs.
+# deps are the packages and modules a stage's code imports (its import closure, whole
+# packages), so a stage cannot miss code it runs.
 stages:
   simulate:
     cmd: semdrive simulate world=${world}
     deps:
     - conf/simulate.yaml
     - conf/world/${world}.yaml
+    - src/semdrive/cli.py
+    - src/semdrive/config.py
+    - src/semdrive/contracts.py
+    - src/semdrive/dataset
+    - src/semdrive/errors.py
+    - src/semdrive/io.py
+    - src/semdrive/layout.py
     - src/semdrive/maps
     - src/semdrive/osm.py
     - src/semdrive/recording
     - src/semdrive/sensors
     - src/semdrive/world
-    - src/semdrive/io.py
-    - src/semdrive/config.py
-    - src/semdrive/errors.py
-    - src/semdrive/cli.py
     - ${world_input}
     outs:
     - data/${world}/maps
@@ -32,13 +36,14 @@ stages:
     cmd: semdrive matching world=${world}
     deps:
     - conf/matching.yaml
+    - src/semdrive/cli.py
+    - src/semdrive/config.py
+    - src/semdrive/errors.py
+    - src/semdrive/io.py
+    - src/semdrive/layout.py
     - src/semdrive/maps
     - src/semdrive/osm.py
     - src/semdrive/recording
-    - src/semdrive/io.py
-    - src/semdrive/config.py
-    - src/semdrive/errors.py
-    - src/semdrive/cli.py
     - data/${world}/recordings
     - data/${world}/maps
     outs:
@@ -47,13 +52,14 @@ stages:
     cmd: semdrive features world=${world}
     deps:
     - conf/features.yaml
+    - src/semdrive/cli.py
+    - src/semdrive/config.py
+    - src/semdrive/errors.py
+    - src/semdrive/io.py
+    - src/semdrive/layout.py
     - src/semdrive/maps
     - src/semdrive/osm.py
     - src/semdrive/recording
-    - src/semdrive/io.py
-    - src/semdrive/config.py
-    - src/semdrive/errors.py
-    - src/semdrive/cli.py
     - data/${world}/recordings
     - data/${world}/maps
     - data/${world}/matched
@@ -64,13 +70,15 @@ stages:
     deps:
     - conf/segmentation.yaml
     - conf/segmentation_size
+    - src/semdrive/cli.py
+    - src/semdrive/config.py
+    - src/semdrive/contracts.py
+    - src/semdrive/dataset
+    - src/semdrive/errors.py
+    - src/semdrive/io.py
+    - src/semdrive/layout.py
     - src/semdrive/perception
     - src/semdrive/recording
-    - src/semdrive/sensors/labels.py
-    - src/semdrive/io.py
-    - src/semdrive/config.py
-    - src/semdrive/errors.py
-    - src/semdrive/cli.py
     - data/${world}/recordings
     outs:
     - data/${world}/segmentation
@@ -78,14 +86,15 @@ stages:
     cmd: semdrive perception world=${world}
     deps:
     - conf/perception.yaml
+    - src/semdrive/cli.py
+    - src/semdrive/config.py
+    - src/semdrive/contracts.py
     - src/semdrive/dataset
+    - src/semdrive/errors.py
+    - src/semdrive/io.py
+    - src/semdrive/layout.py
     - src/semdrive/perception
     - src/semdrive/recording
-    - src/semdrive/sensors/labels.py
-    - src/semdrive/io.py
-    - src/semdrive/config.py
-    - src/semdrive/errors.py
-    - src/semdrive/cli.py
     - data/${world}/recordings
     - data/${world}/samples
     - data/${world}/segmentation/model.pt
@@ -97,12 +106,14 @@ stages:
     - conf/shards.yaml
     - conf/subsets
     - conf/world
-    - src/semdrive/dataset
-    - src/semdrive/recording
-    - src/semdrive/io.py
-    - src/semdrive/config.py
-    - src/semdrive/errors.py
     - src/semdrive/cli.py
+    - src/semdrive/config.py
+    - src/semdrive/contracts.py
+    - src/semdrive/dataset
+    - src/semdrive/errors.py
+    - src/semdrive/io.py
+    - src/semdrive/layout.py
+    - src/semdrive/recording
     - data/${world}/recordings
     - data/${world}/annotated
     outs:
@@ -114,12 +125,14 @@ stages:
     - conf/shards.yaml
     - conf/subsets
     - conf/world
-    - src/semdrive/dataset
-    - src/semdrive/recording
-    - src/semdrive/io.py
-    - src/semdrive/config.py
-    - src/semdrive/errors.py
     - src/semdrive/cli.py
+    - src/semdrive/config.py
+    - src/semdrive/contracts.py
+    - src/semdrive/dataset
+    - src/semdrive/errors.py
+    - src/semdrive/io.py
+    - src/semdrive/layout.py
+    - src/semdrive/recording
     - data/${world}/recordings
     - data/${world}/annotated
     outs:
@@ -135,16 +148,18 @@ stages:
     - conf/model
     - conf/world
     - conf/size
+    - src/train.py
+    - src/semdrive/config.py
+    - src/semdrive/contracts.py
     - src/semdrive/dataset
+    - src/semdrive/errors.py
+    - src/semdrive/experiment.py
+    - src/semdrive/io.py
+    - src/semdrive/layout.py
     - src/semdrive/models
     - src/semdrive/perception
-    - src/semdrive/sensors/labels.py
+    - src/semdrive/recording
     - src/semdrive/training
-    - src/train.py
-    - src/semdrive/io.py
-    - src/semdrive/config.py
-    - src/semdrive/errors.py
-    - src/semdrive/cli.py
     - data/${world}/shards
     - data/${world}/samples
     - data/${world}/segmentation
@@ -156,16 +171,19 @@ stages:
     deps:
     - conf/clusters.yaml
     - conf/world
+    - src/semdrive/cli.py
+    - src/semdrive/config.py
+    - src/semdrive/contracts.py
     - src/semdrive/dataset
+    - src/semdrive/errors.py
     - src/semdrive/evaluation
+    - src/semdrive/experiment.py
+    - src/semdrive/io.py
+    - src/semdrive/layout.py
     - src/semdrive/models
     - src/semdrive/perception
-    - src/semdrive/sensors/labels.py
+    - src/semdrive/recording
     - src/semdrive/training
-    - src/semdrive/io.py
-    - src/semdrive/config.py
-    - src/semdrive/errors.py
-    - src/semdrive/cli.py
     - data/${world}/shards
     - data/${world}/samples
     outs:
@@ -181,16 +199,18 @@ stages:
     - conf/world
     - conf/size
     - src/evaluate.py
+    - src/semdrive/config.py
+    - src/semdrive/contracts.py
     - src/semdrive/dataset
+    - src/semdrive/errors.py
     - src/semdrive/evaluation
+    - src/semdrive/experiment.py
+    - src/semdrive/io.py
+    - src/semdrive/layout.py
     - src/semdrive/models
     - src/semdrive/perception
-    - src/semdrive/sensors/labels.py
+    - src/semdrive/recording
     - src/semdrive/training
-    - src/semdrive/io.py
-    - src/semdrive/config.py
-    - src/semdrive/errors.py
-    - src/semdrive/cli.py
     - data/${world}/shards
     - data/${world}/samples
     - data/${world}/evaluation/drivelet_clusters.json
@@ -211,16 +231,16 @@ stages:
       deps:
       - conf/baseline.yaml
       - conf/world
-      - src/semdrive/dataset
-      - src/semdrive/evaluation
-      - src/semdrive/models
-      - src/semdrive/perception
-      - src/semdrive/sensors/labels.py
-      - src/semdrive/training
-      - src/semdrive/io.py
-      - src/semdrive/config.py
-      - src/semdrive/errors.py
       - src/semdrive/cli.py
+      - src/semdrive/config.py
+      - src/semdrive/contracts.py
+      - src/semdrive/dataset
+      - src/semdrive/errors.py
+      - src/semdrive/evaluation
+      - src/semdrive/io.py
+      - src/semdrive/layout.py
+      - src/semdrive/perception
+      - src/semdrive/recording
       - data/${world}/shards
       - data/${world}/samples
       - data/${world}/evaluation/drivelet_clusters.json
@@ -240,16 +260,19 @@ stages:
     - conf/experiment/semantic_only.yaml
     - conf/world
     - conf/size
+    - src/semdrive/cli.py
+    - src/semdrive/config.py
+    - src/semdrive/contracts.py
     - src/semdrive/dataset
+    - src/semdrive/errors.py
     - src/semdrive/evaluation
+    - src/semdrive/experiment.py
+    - src/semdrive/io.py
+    - src/semdrive/layout.py
     - src/semdrive/models
     - src/semdrive/perception
-    - src/semdrive/sensors/labels.py
+    - src/semdrive/recording
     - src/semdrive/training
-    - src/semdrive/io.py
-    - src/semdrive/config.py
-    - src/semdrive/errors.py
-    - src/semdrive/cli.py
     - data/${world}/shards
     - data/${world}/samples
     - data/${world}/evaluation/drivelet_clusters.json
@@ -260,16 +283,14 @@ stages:
     deps:
     - conf/report.yaml
     - conf/world
-    - src/semdrive/dataset
-    - src/semdrive/evaluation
-    - src/semdrive/models
-    - src/semdrive/perception
-    - src/semdrive/sensors/labels.py
-    - src/semdrive/training
-    - src/semdrive/io.py
-    - src/semdrive/config.py
-    - src/semdrive/errors.py
     - src/semdrive/cli.py
+    - src/semdrive/config.py
+    - src/semdrive/contracts.py
+    - src/semdrive/dataset
+    - src/semdrive/errors.py
+    - src/semdrive/evaluation
+    - src/semdrive/io.py
+    - src/semdrive/layout.py
     - data/${world}/evaluation
     - data/${world}/ablation
     outs:

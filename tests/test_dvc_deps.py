@@ -1,0 +1,78 @@
+"""dvc.yaml's stages list all the code they run: the import closure of each stage's modules."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+SRC = REPO / "src"
+# the modules each stage's command runs: the `semdrive` command (its own imports per
+# subcommand excluded) and the stage's module, or src/train.py's and src/evaluate.py's
+CLI = "semdrive.cli"
+ENTRIES = {
+    "simulate": [CLI, "semdrive.world.simulate", "semdrive.recording.importer"],
+    "matching": [CLI, "semdrive.maps.stages"],
+    "features": [CLI, "semdrive.maps.stages"],
+    "segmentation": [CLI, "semdrive.perception.train_segmentation"],
+    "perception": [CLI, "semdrive.perception.cache"],
+    "shards": [CLI, "semdrive.dataset.shards"],
+    "samples": [CLI, "semdrive.dataset.index"],
+    "train": ["semdrive.errors", "semdrive.training.run"],
+    "clusters": [CLI, "semdrive.evaluation.run"],
+    "evaluate": ["semdrive.errors", "semdrive.evaluation.run"],
+    "baseline": [CLI, "semdrive.evaluation.baseline"],
+    "ablation": [CLI, "semdrive.evaluation.ablation"],
+    "report": [CLI, "semdrive.evaluation.report"],
+}
+
+
+def _file(module: str) -> Path | None:
+    path = SRC.joinpath(*module.split("."))
+    for candidate in (path / "__init__.py", path.with_suffix(".py")):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _imported(path: Path, top_level_only: bool = False) -> set[str]:
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    names: set[str] = set()
+    for node in tree.body if top_level_only else ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("semdrive"):
+            names |= {node.module, *(f"{node.module}.{a.name}" for a in node.names)}
+        elif isinstance(node, ast.Import):
+            names |= {a.name for a in node.names if a.name.startswith("semdrive")}
+    return {n for n in names if _file(n) is not None}
+
+
+def _closure(modules: list[str]) -> set[Path]:
+    seen: set[str] = set()
+    todo = list(modules)
+    while todo:
+        module = todo.pop()
+        if module in seen:
+            continue
+        seen.add(module)
+        parts = module.split(".")
+        todo += [".".join(parts[:i]) for i in range(1, len(parts))]
+        path = _file(module)
+        if path is not None:  # the command's imports inside functions are per subcommand
+            todo += _imported(path, top_level_only=module == CLI)
+    return {p for p in map(_file, seen) if p is not None}
+
+
+@pytest.mark.parametrize("stage", sorted(ENTRIES))
+def test_stage_deps_cover_the_code_it_imports(stage: str) -> None:
+    body = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"][stage]
+    deps = [REPO / d for d in body.get("do", body)["deps"] if d.startswith("src/")]
+    uncovered = [
+        str(path.relative_to(REPO))
+        for path in _closure(ENTRIES[stage])
+        if path.name != "__init__.py" or path.parent != SRC / "semdrive"
+        if not any(path == dep or dep in path.parents for dep in deps)
+    ]
+    assert not uncovered, f"{stage} runs code dvc.yaml does not list: {uncovered}"
