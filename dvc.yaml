@@ -38,6 +38,8 @@ stages:
     - conf/matching.yaml
     - src/semdrive/cli.py
     - src/semdrive/config.py
+    - src/semdrive/contracts.py
+    - src/semdrive/dataset
     - src/semdrive/errors.py
     - src/semdrive/io.py
     - src/semdrive/layout.py
@@ -54,6 +56,8 @@ stages:
     - conf/features.yaml
     - src/semdrive/cli.py
     - src/semdrive/config.py
+    - src/semdrive/contracts.py
+    - src/semdrive/dataset
     - src/semdrive/errors.py
     - src/semdrive/io.py
     - src/semdrive/layout.py
