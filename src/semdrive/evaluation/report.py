@@ -325,6 +325,15 @@ def chapter_figure(
     return f"{route}:{number}"
 
 
+def placeholder_figure(path: Path, text: str) -> None:
+    """A figure saying why there is nothing to draw: the stage's outputs stay the same files
+    whatever the data and the experiments run."""
+    figure, axes = plt.subplots(figsize=(8, 4))
+    axes.text(0.5, 0.5, text, ha="center")
+    axes.set_axis_off()
+    _save(figure, path)
+
+
 def attention_figure(table: pd.DataFrame, name: str, path: Path, top: int = 6) -> str | None:
     """Attention weights of the most promoted classes against the distance to the next
     traffic light, over the test samples approaching one (within 80 m)."""
@@ -332,11 +341,8 @@ def attention_figure(table: pd.DataFrame, name: str, path: Path, top: int = 6) -
     if not weights:
         return None
     near = table[table["distance_to_traffic_light_m"] < 80]
-    if near.empty:  # still a figure, so that the stage's outputs do not depend on the data
-        figure, axes = plt.subplots(figsize=(8, 4))
-        axes.text(0.5, 0.5, "no test sample within 80 m of a traffic light", ha="center")
-        axes.set_axis_off()
-        _save(figure, path)
+    if near.empty:
+        placeholder_figure(path, "no test sample within 80 m of a traffic light")
         return name
     bins = pd.cut(near["distance_to_traffic_light_m"], bins=range(0, 81, 5))
     mean = near.groupby(bins, observed=True)[weights].mean()
@@ -518,5 +524,10 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
             ):
                 written["attention"] = name
                 break
+    if "attention" not in written:
+        placeholder_figure(
+            out_dir / "attention_traffic_light.png",
+            f"no evaluated attention model ({', '.join(cfg.attention_models)})",
+        )
     log.info("report: %s", written)
     return {"written": written, "config": OmegaConf.to_container(cfg, resolve=True)}
