@@ -524,6 +524,8 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
             ):
                 written["attention"] = name
                 break
+    else:
+        placeholder_figure(out_dir / "test_chapter.png", f"no predictions in {cfg.evaluation_dir}")
     if "attention" not in written:
         placeholder_figure(
             out_dir / "attention_traffic_light.png",
