@@ -87,8 +87,8 @@ def hydra_entry(config_name: str, task: Callable[[DictConfig], object]) -> Calla
         with reported_as_one_line():
             task(cfg)
 
-    def main(argv: Sequence[str] | None = None) -> None:
-        args = list(sys.argv[1:] if argv is None else argv)
+    def main() -> None:
+        args = sys.argv[1:]  # Hydra reads them too
         if not any(a.startswith("-") or a.startswith(("hydra.", "hydra/")) for a in args):
             logging.basicConfig(level=logging.INFO, format="%(name)s %(levelname)s: %(message)s")
             with reported_as_one_line():
