@@ -7,5 +7,8 @@ defaults:
   - _self_
 
 index:
-  every_n_frames: ${world.pipeline.every_n_frames}   # data.<split>_every_n_frames: multiples
+  every_n_frames:             # data.<split>_every_n_frames must be multiples of these
+    train: ${world.pipeline.every_n_frames.train}
+    val: ${world.pipeline.every_n_frames.val}
+    test: ${world.pipeline.every_n_frames.test}
   render_size: ${world.pipeline.render_size}         # = size.map_size of the trained models

@@ -8,7 +8,9 @@ data_dir: data/${world.name}  # reads recordings + annotated, writes <data_dir>/
 history: ${world.pipeline.history}   # K observations per sample
 stride: 2                   # rows between them (10 Hz rows: 0.2 s)
 renders: [here, tomtom]
-splits: ${world.pipeline.splits}   # routes or "route:chapter"; the rest trains
+splits:                       # routes or "route:chapter"; the rest trains
+  val: ${world.pipeline.splits.val}
+  test: ${world.pipeline.splits.test}
 # Training-set selection by map annotation (paper, section V): share of samples kept per
 # subset; "other" = samples in none of A, B, C (mostly plain straight driving).
 training_selection: {A: 1.0, B: 1.0, C: 1.0, other: 0.5}
