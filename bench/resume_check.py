@@ -26,7 +26,7 @@ def _cfg(data: Path, out: Path, experiment: str, *overrides: str):
             "train",
             [
                 f"+experiment={experiment}",
-                "size=tiny",
+                "world=tiny",
                 f"data_dir={data}",
                 "data.num_workers=0",
                 f"mlflow.tracking_uri=sqlite:///{out / 'mlflow.db'}",

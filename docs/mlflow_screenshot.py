@@ -1,6 +1,6 @@
 """docs/mlflow.png: the MLflow UI comparing the evaluated runs, taken with headless Chromium.
 
-    python docs/mlflow_screenshot.py [--db mlflow.db] [--data-dir data/embedded] [--size embedded]
+    python docs/mlflow_screenshot.py [--db mlflow.db] [--world embedded] [--size embedded]
 
 Starts ``mlflow ui`` on the sqlite store, opens MLflow's compare-runs page for the newest
 evaluated run of every experiment (the runs the report uses) and saves a screenshot.
@@ -41,7 +41,7 @@ def wait_for(url: str, seconds: float = 120.0) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--db", default="mlflow.db")
-    parser.add_argument("--data-dir", default="data/embedded")
+    parser.add_argument("--world", default="embedded")
     parser.add_argument("--size", default="embedded")
     parser.add_argument("--out", default="docs/mlflow.png")
     parser.add_argument("--port", type=int, default=5055)
@@ -50,10 +50,10 @@ def main() -> None:
     if chromium is None:
         raise SystemExit("chromium not found: apt-get install chromium")
     uri = f"sqlite:///{Path(args.db).resolve()}"
-    runs = latest_runs(uri, "semdrive", EXPERIMENTS, args.data_dir, args.size)
+    runs = latest_runs(uri, "semdrive", EXPERIMENTS, args.world, args.size)
     ids = [run.info.run_id for run in runs.values() if run is not None]
     if not ids:
-        raise SystemExit(f"no evaluated runs in {args.db} for {args.data_dir}")
+        raise SystemExit(f"no evaluated runs in {args.db} for the {args.world} world")
     experiment = MlflowClient(uri).get_experiment_by_name("semdrive").experiment_id
     base = f"http://127.0.0.1:{args.port}"
     query = urllib.parse.urlencode(
