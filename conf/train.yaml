@@ -39,7 +39,9 @@ mlflow:
   run_name: null              # default: the experiment's name
   tags: {}                    # extra run tags, e.g. the ablation's dropped group
 
-checkpoint_dir: checkpoints/${world.name}/${experiment.name}/seed${seed}
+# one folder per world, experiment and seed; a run at another size than the world's own
+# (size=paper on the embedded world) goes to checkpoints/<world>-<size>/...
+checkpoint_dir: checkpoints/${world.name}${size_tag:${size.name},${world.name}}/${experiment.name}/seed${seed}
 ckpt_path: null               # last = resume from checkpoint_dir/last.ckpt (a killed run)
 seed: 0
 fast_dev_run: false

@@ -16,8 +16,15 @@ from omegaconf import DictConfig, OmegaConf
 
 from semdrive import contracts
 
-if not OmegaConf.has_resolver("contract"):
-    OmegaConf.register_new_resolver("contract", contracts.resolve)
+def size_tag(size: str, world: str) -> str:
+    """``""`` for a world's own training size, else ``-<size>``: a run at another size (e.g.
+    ``size=paper`` on the embedded world) gets its own checkpoint and evaluation folders."""
+    return "" if str(size) == str(world) else f"-{size}"
+
+
+for _name, _resolver in (("contract", contracts.resolve), ("size_tag", size_tag)):
+    if not OmegaConf.has_resolver(_name):
+        OmegaConf.register_new_resolver(_name, _resolver)
 
 
 def conf_dir() -> Path:
