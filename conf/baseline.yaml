@@ -11,10 +11,11 @@ samples_dir: ${data_dir}/samples   # the same samples as arrays, where they serv
 name: gbm_semantic                 # the experiment name of its MLflow run and report row
 can_speed: false                   # true (gbm_semantic_can): + the CAN speed at t, an upper
                                    # reference that sees what a camera infers from motion
-training_size: ${world.name}             # the size tag the report selects runs by
-train_every_n_frames: ${world.pipeline.every_n_frames.train}           # neighbouring frames are near-duplicates
+training_size: ${world.name}      # the size tag the report selects runs by
+# neighbouring frames are near-duplicates; the test as the evaluate stage: one per second
+train_every_n_frames: ${world.pipeline.every_n_frames.train}
 max_train_samples: null            # null = all of them
-test_every_n_frames: ${world.pipeline.every_n_frames.test}           # as the evaluate stage: one sample per second
+test_every_n_frames: ${world.pipeline.every_n_frames.test}
 out_dir: ${data_dir}/evaluation/${name}
 gbm:                               # HistGradientBoostingRegressor, one per (horizon, signal)
   max_iter: 300

@@ -5,7 +5,7 @@ defaults:
   - _self_
 
 data_dir: data/${world.name}
-training_size: ${world.name}              # the training size whose runs are reported (MLflow tag)
+training_size: ${world.name}      # the training size whose runs are reported (MLflow tag)
 experiments: [xu2017, hecker2018, camera, render, maps_only, semantic, segmask, attention,
   humanlike, full, gbm_semantic, gbm_semantic_can]   # table rows, in this order; missing
   # runs are left out (gbm_*: `semdrive baseline`, the non-neural rows)
