@@ -16,6 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from semdrive import contracts
 
+
 def size_tag(size: str, world: str) -> str:
     """``""`` for a world's own training size, else ``-<size>``: a run at another size (e.g.
     ``size=paper`` on the embedded world) gets its own checkpoint and evaluation folders."""
