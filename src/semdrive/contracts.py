@@ -54,7 +54,6 @@ class ShardStats:
     feature_groups: tuple[int, ...]
     samples: dict[str, int]
     shards: dict[str, list[str]]
-    raw: dict[str, Any]
 
     @classmethod
     def read(cls, shards_dir: str | Path) -> ShardStats:
@@ -70,7 +69,6 @@ class ShardStats:
             feature_groups=tuple(int(g) for g in raw["features"]["groups"]),
             samples={k: int(v) for k, v in raw["samples"].items()},
             shards={k: list(v) for k, v in raw.get("shards", {}).items()},
-            raw=raw,
         )
 
     @property

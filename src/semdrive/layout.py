@@ -1,9 +1,8 @@
-"""Where every stage's files live: one object for the paths of docs/DESIGN.md's data layout.
+"""Where the stages' files live under ``data/<world>/`` (docs/DESIGN.md's data layout).
 
-A world's files are under ``data/<world>/`` (one folder per stage output), its checkpoints under
-``checkpoints/<world>/<experiment>/seed<k>/`` and its report under ``reports/<world>/``. The
-configs interpolate the same names from the world's (``data/${world.name}``); the code builds
-paths here instead of spelling them out.
+The code builds the folders it passes between stages here instead of spelling them out. The
+folders the configs name (``segmentation``, ``perception``, ``evaluation``, ``ablation``,
+checkpoints, reports) are defined once there, as ``${data_dir}/...`` keys users override.
 """
 
 from __future__ import annotations
@@ -20,10 +19,6 @@ class DataLayout:
 
     def __init__(self, root: str | Path) -> None:
         object.__setattr__(self, "root", Path(root))
-
-    @classmethod
-    def of_world(cls, world: str) -> DataLayout:
-        return cls(Path("data") / world)
 
     @property
     def recordings(self) -> Path:
@@ -49,34 +44,9 @@ class DataLayout:
         return self.root / "annotated"
 
     @property
-    def segmentation(self) -> Path:
-        return self.root / "segmentation"
-
-    @property
-    def perception(self) -> Path:
-        return self.root / "perception"
-
-    @property
     def shards(self) -> Path:
         return self.root / "shards"
 
     @property
     def samples(self) -> Path:
         return self.root / "samples"
-
-    @property
-    def evaluation(self) -> Path:
-        return self.root / "evaluation"
-
-    @property
-    def ablation(self) -> Path:
-        return self.root / "ablation"
-
-
-def checkpoint_dir(world: str, experiment: str, seed: int) -> Path:
-    """Where one training run of a world, experiment and seed keeps its checkpoints."""
-    return Path("checkpoints") / world / experiment / f"seed{seed}"
-
-
-def report_dir(world: str) -> Path:
-    return Path("reports") / world

@@ -216,7 +216,8 @@ def plausibility_report(
     out_dir = Path(out_dir)
     d = DrivingDefinitions(**dict(definitions or {}))
     summary = json.loads((out_dir / "simulate_summary.json").read_text())
-    table, read = read_recordings(DataLayout(out_dir).recordings, with_ground_truth=True)
+    recordings = DataLayout(out_dir).recordings
+    table, read = read_recordings(recordings, with_ground_truth=True)
     speed_by_limit = {}
     for limit, rows in table.groupby("speed_limit_kmh"):
         moving = rows["canSpeed"][rows["canSpeed"] > 1.0]
@@ -242,7 +243,7 @@ def plausibility_report(
         "hours": round(summary["hours"], 3),
         "frames": summary["frames"],
         "wall_s": round(summary["wall_s"], 1),
-        "disk_mb": round(_disk_size_mb(DataLayout(out_dir).recordings), 1),
+        "disk_mb": round(_disk_size_mb(recordings), 1),
         "red_light_crossings": int(summary["red_light_crossings"]),
         "reader": read.summary(),
         "speed_kmh_by_limit": speed_by_limit,

@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from semdrive.io import atomic_path, write_csv, write_json
+from semdrive.layout import DataLayout
 from semdrive.maps.roadmap import RoadMap
 from semdrive.recording.writer import RouteWriter
 from semdrive.sensors.camera import CameraRenderer, sample_photometric
@@ -313,7 +314,8 @@ def _scene_file(source: MapSource, world_dir: Path, seed: int) -> Path:
 def simulate_world(world: dict[str, Any], out_dir: Path | str, workers: int = 2) -> dict[str, Any]:
     """Run the whole embedded world; return (and write) the summary."""
     out_dir = Path(out_dir)
-    maps_root, world_dir, recordings = out_dir / "maps", out_dir / "world", out_dir / "recordings"
+    layout = DataLayout(out_dir)
+    maps_root, world_dir, recordings = layout.maps, layout.world, layout.recordings
     for folder in (maps_root, world_dir, recordings):
         folder.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
