@@ -255,6 +255,88 @@ stages:
       metrics:
       - data/${world}/evaluation/${key}/metrics.json:
           cache: false
+  drive:
+    # closed loop: each experiment's model (seed drive_seed) drives every test chapter
+    matrix:
+      experiment: ${experiments}
+    cmd: semdrive drive +experiment=${item.experiment} world=${world} seed=${drive_seed}
+    deps:
+    - conf/drive.yaml
+    - conf/train.yaml
+    - conf/experiment/${item.experiment}.yaml
+    - conf/model
+    - conf/world
+    - conf/size
+    - src/semdrive/cli.py
+    - src/semdrive/config.py
+    - src/semdrive/contracts.py
+    - src/semdrive/dataset
+    - src/semdrive/driving
+    - src/semdrive/errors.py
+    - src/semdrive/experiment.py
+    - src/semdrive/io.py
+    - src/semdrive/layout.py
+    - src/semdrive/maps
+    - src/semdrive/models
+    - src/semdrive/osm.py
+    - src/semdrive/perception
+    - src/semdrive/recording
+    - src/semdrive/sensors
+    - src/semdrive/training
+    - src/semdrive/world
+    - data/${world}/recordings
+    - data/${world}/maps
+    - data/${world}/world
+    - data/${world}/annotated
+    - data/${world}/shards
+    - data/${world}/perception
+    - data/${world}/segmentation
+    - checkpoints/${world}/${item.experiment}/seed${drive_seed}
+    outs:
+    - data/${world}/drive/${item.experiment}/steps.parquet
+    - data/${world}/drive/${item.experiment}/events.parquet
+    - data/${world}/drive/${item.experiment}/plots
+    - data/${world}/drive/${item.experiment}/drive.mp4
+    metrics:
+    - data/${world}/drive/${item.experiment}/metrics.json:
+        cache: false
+  drive_reference:
+    # the same harness with the recorded human replayed and with SUMO's own driver
+    foreach: [human, sumo]
+    do:
+      cmd: semdrive drive driver=${item} world=${world}
+      deps:
+      - conf/drive.yaml
+      - conf/train.yaml
+      - conf/world
+      - src/semdrive/cli.py
+      - src/semdrive/config.py
+      - src/semdrive/contracts.py
+      - src/semdrive/dataset
+      - src/semdrive/driving
+      - src/semdrive/errors.py
+      - src/semdrive/experiment.py
+      - src/semdrive/io.py
+      - src/semdrive/layout.py
+      - src/semdrive/maps
+      - src/semdrive/models
+      - src/semdrive/osm.py
+      - src/semdrive/perception
+      - src/semdrive/recording
+      - src/semdrive/sensors
+      - src/semdrive/training
+      - src/semdrive/world
+      - data/${world}/recordings
+      - data/${world}/maps
+      - data/${world}/world
+      - data/${world}/annotated
+      outs:
+      - data/${world}/drive/${item}/steps.parquet
+      - data/${world}/drive/${item}/events.parquet
+      - data/${world}/drive/${item}/plots
+      metrics:
+      - data/${world}/drive/${item}/metrics.json:
+          cache: false
   ablation:
     cmd: semdrive ablation world=${world}
     deps:
@@ -291,12 +373,14 @@ stages:
     - src/semdrive/config.py
     - src/semdrive/contracts.py
     - src/semdrive/dataset
+    - src/semdrive/driving
     - src/semdrive/errors.py
     - src/semdrive/evaluation
     - src/semdrive/io.py
     - src/semdrive/layout.py
     - data/${world}/evaluation
     - data/${world}/ablation
+    - data/${world}/drive
     outs:
     - reports/${world}/results.csv:
         cache: false
@@ -309,4 +393,12 @@ stages:
     - reports/${world}/attention_traffic_light.png:
         cache: false
     - reports/${world}/learning_curves.png:
+        cache: false
+    - reports/${world}/closed_loop.md:
+        cache: false
+    - reports/${world}/closed_loop.csv:
+        cache: false
+    - reports/${world}/closed_loop_chapter.png:
+        cache: false
+    - reports/${world}/drive.mp4:
         cache: false

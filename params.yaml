@@ -12,5 +12,8 @@ experiments: [camera, render, maps_only, semantic, segmask, attention, humanlike
 # across them, and the claims' verdicts weigh differences against it. `dvc exp run -S
 # 'seeds=[0]'` for one seed (a third of the training time, no spread).
 seeds: [0, 1, 2]
+# The seed whose model of each experiment drives the test chapters closed loop
+# (`semdrive drive`, conf/drive.yaml); the reference drivers (human, sumo) drive them too.
+drive_seed: 0
 # The report's chapter plot: "route:chapter" of the test split, or "longest".
 report_chapter: longest

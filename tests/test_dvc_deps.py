@@ -26,6 +26,8 @@ ENTRIES = {
     "evaluate": ["semdrive.errors", "semdrive.evaluation.run"],
     "baseline": [CLI, "semdrive.evaluation.baseline"],
     "ablation": [CLI, "semdrive.evaluation.ablation"],
+    "drive": [CLI, "semdrive.driving.stage"],
+    "drive_reference": [CLI, "semdrive.driving.stage"],
     "report": [CLI, "semdrive.evaluation.report"],
 }
 

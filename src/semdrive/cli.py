@@ -33,6 +33,14 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _drive(args: argparse.Namespace) -> int:
+    from semdrive.driving.stage import drive_stage
+
+    metrics = drive_stage(load_config("drive", args.overrides, resolve=False))
+    print(json.dumps({"driver": metrics["driver"], **metrics["total"]}, indent=2))
+    return 0
+
+
 def _world_report(args: argparse.Namespace) -> int:
     from semdrive.world.plausibility import plausibility_report
 
@@ -181,6 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("clusters", _clusters, "stage: human drivelet clusters for H (conf/clusters.yaml)"),
         ("ablation", _ablation, "stage: feature-group ablation (conf/ablation.yaml)"),
         ("baseline", _baseline, "stage: the non-neural gradient-boosting row (conf/baseline.yaml)"),
+        ("drive", _drive, "stage: closed-loop drives of the test chapters (conf/drive.yaml)"),
         ("report", _report, "stage: Table II and figures from MLflow (conf/report.yaml)"),
     ):
         stage = sub.add_parser(name, help=text)

@@ -24,6 +24,7 @@ import pandas as pd
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
+from semdrive.evaluation.closed_loop_report import write_closed_loop
 from semdrive.evaluation.drivelets import DriveletClusters, drivelet_columns
 from semdrive.evaluation.metrics import SITUATIONS, evaluation_metrics
 from semdrive.io import atomic_path, write_csv
@@ -508,6 +509,10 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
     with atomic_path(out_dir / "results.md") as tmp:
         tmp.write_text(markdown)
     written = {"table": str(out_dir / "results.md"), "claims": verdicts, "lights": lights}
+    # closed loop (`semdrive drive`): only where <data_dir>/drive exists
+    closed_loop = write_closed_loop(Path(cfg.data_dir) / "drive", out_dir, experiments, table)
+    if closed_loop:
+        written["closed_loop"] = [str(p) for p in closed_loop]
     tolerance_figure(table, out_dir / "tolerance_bands.png", title)
     written["tolerance_bands"] = str(out_dir / "tolerance_bands.png")
     curves = learning_curves(cfg.mlflow.tracking_uri, runs)

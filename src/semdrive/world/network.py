@@ -164,10 +164,8 @@ def osm_way_id_of_edge(edge_id: str) -> int | None:
     return int(match.group(1)) if match else None
 
 
-def net_to_lonlat(net_path: str | os.PathLike[str]) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
-    """SUMO net metres -> WGS84 (lon, lat), from the net's ``<location>`` (its projection and
-    offset), as SUMO's own ``simulation.convertGeo`` does; for positions SUMO did not report
-    (the smoothed driven path)."""
+def _net_location(net_path: str | os.PathLike[str]) -> tuple[float, float, str]:
+    """The net's ``<location>``: its offset (x, y) and its projection."""
     for _, element in ET.iterparse(str(net_path), events=("start",)):
         if element.tag == "location":
             location = element.attrib
@@ -175,9 +173,30 @@ def net_to_lonlat(net_path: str | os.PathLike[str]) -> Callable[..., tuple[np.nd
     else:
         raise ValueError(f"{net_path}: no <location> element (not a SUMO net?)")
     off_x, off_y = (float(v) for v in location["netOffset"].split(","))
-    to_wgs84 = Transformer.from_crs(location["projParameter"], "EPSG:4326", always_xy=True)
+    return off_x, off_y, location["projParameter"]
+
+
+def net_to_lonlat(net_path: str | os.PathLike[str]) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
+    """SUMO net metres -> WGS84 (lon, lat), from the net's ``<location>`` (its projection and
+    offset), as SUMO's own ``simulation.convertGeo`` does; for positions SUMO did not report
+    (the smoothed driven path)."""
+    off_x, off_y, projection = _net_location(net_path)
+    to_wgs84 = Transformer.from_crs(projection, "EPSG:4326", always_xy=True)
 
     def convert(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return to_wgs84.transform(np.asarray(x) - off_x, np.asarray(y) - off_y)
+
+    return convert
+
+
+def lonlat_to_net(net_path: str | os.PathLike[str]) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
+    """WGS84 (lon, lat) -> SUMO net metres: the inverse of :func:`net_to_lonlat` (a recorded
+    path back in the simulator's frame)."""
+    off_x, off_y, projection = _net_location(net_path)
+    to_net = Transformer.from_crs("EPSG:4326", projection, always_xy=True)
+
+    def convert(lon: np.ndarray, lat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x, y = to_net.transform(np.asarray(lon), np.asarray(lat))
+        return np.asarray(x) + off_x, np.asarray(y) + off_y
 
     return convert

@@ -84,7 +84,7 @@ def _frames_to_table(frames: list[WorldFrame]) -> pd.DataFrame:
 
 
 @dataclass(frozen=True)
-class _RouteRandomness:
+class RouteRandomness:
     """The independent random streams of one route, derived from the world seed and the
     route's index alone, so a route comes out the same in any process and order."""
 
@@ -94,7 +94,7 @@ class _RouteRandomness:
     sumo_seed: int
 
     @classmethod
-    def for_route(cls, world_seed: int, index: int) -> _RouteRandomness:
+    def for_route(cls, world_seed: int, index: int) -> RouteRandomness:
         seed_seq = np.random.SeedSequence([world_seed, index])
         sensor, render, lighting = (np.random.default_rng(s) for s in seed_seq.spawn(3))
         return cls(sensor, render, lighting, int(seed_seq.generate_state(1)[0] % 2**31))
@@ -243,7 +243,7 @@ def _render_and_write(
     frames: list[WorldFrame],
     table: pd.DataFrame,
     path: SmoothPath,
-    rngs: _RouteRandomness,
+    rngs: RouteRandomness,
 ) -> float:
     """Render the route's camera, write its recording folder; return the rendering seconds."""
     camera_cfg = job.world["sensors"]["camera"]
@@ -266,7 +266,7 @@ def simulate_one_route(job: RouteJob) -> dict[str, Any]:
     """Simulate, sense, render and write one route; return its summary figures."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     world, route = job.world, job.route
-    rngs = _RouteRandomness.for_route(int(world["seed"]), job.index)
+    rngs = RouteRandomness.for_route(int(world["seed"]), job.index)
 
     started = time.perf_counter()
     frames = list(simulate_route(job.map_source, route, world, rngs.sumo_seed))

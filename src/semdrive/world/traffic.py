@@ -145,7 +145,7 @@ def _write_vtypes(
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
-class _FrameReader:
+class FrameReader:
     """What a frame reports around the ego besides the ego itself: the agents near it, the
     signal states near it and its speed limit, with the SUMO look-ups that never change
     (vehicle types, lane speed limits, colours) cached."""
@@ -221,9 +221,12 @@ class _FrameReader:
         return colour
 
 
-class _Simulation:
+class Simulation:
     """One libsumo run: steps SUMO, lets the demand, the pedestrians and the ego controller
-    act at their intervals, and extracts the frames. Used only via simulate_route."""
+    act at their intervals, and extracts the frames. The recordings use it via
+    :func:`simulate_route`; the closed-loop harness (``semdrive.driving``) runs the same world
+    to a chapter's start with :meth:`frames`, then steps it with :meth:`advance` while a model
+    drives the ego."""
 
     def __init__(
         self,
@@ -270,7 +273,7 @@ class _Simulation:
             route_name=self.route_name,
             net_path=self.net_path,
         )
-        self.reader = _FrameReader(libsumo, net, s)
+        self.reader = FrameReader(libsumo, net, s)
         self.started = False
 
     # ---- SUMO ------------------------------------------------------------------------------
@@ -347,7 +350,7 @@ class _Simulation:
                 if new_chapter != chapter:
                     chapter = new_chapter
                     self.ego.switch_profile(chapter)
-                self._advance(i)
+                self.advance(i)
             yield self._observe(i, t, chapter)
         log.info("%s: done; %s", self.route_name, self._stats())
 
@@ -383,7 +386,7 @@ class _Simulation:
         self.demand.spawn_due(now, self.ego.xy)
         self.pedestrians.spawn_due(now)
 
-    def _advance(self, i: int) -> None:
+    def advance(self, i: int) -> None:
         """One step of SUMO to step ``i``, with the demand's housekeeping around it."""
         self._guarded(self._spawn_due, self.now())
         self.ls.simulationStep()
@@ -466,7 +469,7 @@ def simulate_route(
     containers are accepted. Deterministic for a seed. Uses libsumo in this process (one
     simulation per process); SUMO is closed when the generator finishes or is closed.
     """
-    sim = _Simulation(map_source, _plain(route_spec), _plain(world_cfg), seed)
+    sim = Simulation(map_source, _plain(route_spec), _plain(world_cfg), seed)
     try:
         yield from sim.frames()
     finally:

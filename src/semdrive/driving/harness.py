@@ -1,0 +1,512 @@
+"""One closed-loop drive of one test chapter: the recording's world, the driver at the wheel.
+
+The world is the recording's own (:class:`~semdrive.world.traffic.Simulation` with the route's
+seeds): it runs with the recorded ego to the chapter's start, so traffic, pedestrians and
+lights are exactly what the human met there. Then the driver takes over, in the human's pose
+and speed, on the human's route:
+
+- a model's predicted steering-wheel angle and speed become motion through the bicycle model
+  (:mod:`semdrive.driving.vehicle`), applied in SUMO with ``moveToXY`` in free placement (the ego
+  can leave its lane) and ``setSpeed`` (so that background traffic and lights react to it);
+- the human replay moves the ego along the recorded poses; SUMO's own driver is let loose.
+
+Every 0.1 s the detectors log collisions, red lights, lane departures, time off the road and
+the progress along the human's path. An intervention (off the road, off the route or stuck for
+longer than the thresholds) puts the ego back on the human's path where it had got to, is
+counted, and the drive goes on. The drive ends when the route is completed or after the
+human's time times ``time_allowance``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import shapely
+from shapely.geometry import LineString
+from shapely.ops import substring
+
+from semdrive.driving.camera_view import CameraView
+from semdrive.driving.chapters import TestChapter
+from semdrive.driving.infractions import (
+    CollisionDetector,
+    EpisodeCounter,
+    LaneMap,
+    RedLightDetector,
+)
+from semdrive.driving.route_view import RouteView
+from semdrive.driving.vehicle import (
+    VehicleConfig,
+    VehicleState,
+    curvature_of_steering,
+    follow_drivelet,
+    step,
+)
+from semdrive.maps.render import gps_track_heading
+from semdrive.world.sumo_terms import EGO_ID, signal_char
+from semdrive.world.traffic import Simulation
+
+log = logging.getLogger(__name__)
+
+#: Where, along the human's path, the route counts as completed (m before its end).
+COMPLETION_MARGIN_M = 2.0
+SUMO_REFERENCE_TYPE = "sumo_reference"
+
+
+@dataclass(frozen=True)
+class DriveSettings:
+    """The ``drive:`` thresholds of conf/drive.yaml (see there)."""
+
+    time_allowance: float = 1.25
+    perceive_every_n_steps: int = 1
+    lane_departure_m: float = 1.2
+    lane_departure_min_s: float = 1.0
+    off_route_m: float = 3.5
+    off_route_min_s: float = 2.0
+    off_road_min_s: float = 1.0
+    stuck_speed_mps: float = 0.5
+    stuck_s: float = 30.0
+    ahead_clear_m: float = 20.0
+    tomtom_lag_s: float = 1.2
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any]) -> DriveSettings:
+        values = {k: v for k, v in cfg.items() if k in cls.__dataclass_fields__}
+        values["vehicle"] = VehicleConfig.from_config(cfg.get("vehicle"))
+        return cls(**values)
+
+
+class PathCursor:
+    """Progress along a polyline, searched near the last position (a route may pass the same
+    place twice; a car moves metres per step)."""
+
+    def __init__(self, xy: np.ndarray, behind_m: float = 30.0, ahead_m: float = 80.0) -> None:
+        self.line = LineString(xy)
+        self.length_m = float(self.line.length)
+        self.behind_m, self.ahead_m = behind_m, ahead_m
+        self.s_m = 0.0
+
+    def locate(self, x_m: float, y_m: float) -> tuple[float, float]:
+        """(progress, distance from the path) of a point; moves the cursor there."""
+        s0 = max(0.0, self.s_m - self.behind_m)
+        s1 = min(self.length_m, self.s_m + self.ahead_m)
+        point = shapely.Point(x_m, y_m)
+        self.s_m = s0 + float(substring(self.line, s0, s1).project(point))
+        on = self.line.interpolate(self.s_m)
+        return self.s_m, float(point.distance(on))
+
+    def pose_at(self, s_m: float) -> tuple[float, float, float]:
+        """(x, y, heading) of the path at progress ``s_m``."""
+        a = self.line.interpolate(max(0.0, s_m - 1.0))
+        b = self.line.interpolate(min(self.length_m, s_m + 1.0))
+        here = self.line.interpolate(s_m)
+        return here.x, here.y, math.atan2(b.y - a.y, b.x - a.x)
+
+
+@dataclass
+class DriveWorld:
+    """The per-map parts a drive needs, loaded once per process."""
+
+    camera: Any  # CameraRenderer
+    lane_map: LaneMap
+    road_map: Any  # RoadMap
+    matcher: Any  # MapMatcher
+    free_flow: Mapping[int, float] | None
+    net_to_lonlat: Any
+
+
+@dataclass
+class DriveLog:
+    steps: list[dict[str, Any]] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    video: list[dict[str, Any]] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def event(self, chapter: TestChapter, t: float, x: float, y: float, kind: str, detail: str):
+        self.events.append(
+            {"route": chapter.route, "chapter": chapter.chapter, "time_s": round(t, 3),
+             "x_m": x, "y_m": y, "kind": kind, "detail": detail}
+        )  # fmt: skip
+
+
+class _Ego:
+    """The ego in SUMO under the harness's hands."""
+
+    def __init__(self, ls: Any, length_m: float) -> None:
+        self.ls = ls
+        self.length_m = length_m
+
+    def place(self, state: VehicleState) -> None:
+        """Put the ego's centre at the state's pose (free placement) at its speed."""
+        half = 0.5 * self.length_m
+        fx = state.x_m + half * math.cos(state.heading_rad)
+        fy = state.y_m + half * math.sin(state.heading_rad)
+        angle = (90.0 - math.degrees(state.heading_rad)) % 360.0
+        self.ls.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, angle, keepRoute=2)
+        self.ls.vehicle.setSpeed(EGO_ID, max(0.0, state.speed_mps))
+
+    def follow_route(self, edges: tuple[str, ...]) -> None:
+        """Give SUMO the human's remaining route (its signals and lanes ahead)."""
+        road = self.ls.vehicle.getRoadID(EGO_ID)
+        if road not in edges:
+            return
+        try:
+            self.ls.vehicle.setRoute(EGO_ID, list(edges[edges.index(road) :]))
+        except self.ls.TraCIException as exc:
+            log.info("route of the human not accepted from %s: %s", road, exc)
+
+
+def _hand_over(sim: Simulation, chapter: TestChapter, mode: str) -> _Ego:
+    """The driver takes the ego: SUMO stops driving it (model, replay) or drives it with its
+    default passenger type, without the human profile's speed caps (sumo)."""
+    ls = sim.ls
+    ego = _Ego(ls, float(ls.vehicle.getLength(EGO_ID)))
+    if mode == "sumo":
+        if SUMO_REFERENCE_TYPE not in ls.vehicletype.getIDList():
+            ls.vehicletype.copy("DEFAULT_VEHTYPE", SUMO_REFERENCE_TYPE)
+        ls.vehicle.setType(EGO_ID, SUMO_REFERENCE_TYPE)
+        ls.vehicle.setMaxSpeed(EGO_ID, 70.0)
+    else:
+        ls.vehicle.setSpeedMode(EGO_ID, 0)
+        ls.vehicle.setLaneChangeMode(EGO_ID, 0)
+    ego.follow_route(chapter.sumo_edges)
+    return ego
+
+
+def run_to_start(sim: Simulation, chapter: TestChapter) -> Any:
+    """Run the recording's world (its ego driven as recorded) to the chapter's first frame;
+    return the suspended frame generator (closed by the caller)."""
+    frames = sim.frames()
+    first = round(chapter.start_s / sim.settings.step_s)
+    for frame in frames:
+        if round(frame.time_s / sim.settings.step_s) >= first:
+            return frames
+    raise RuntimeError(f"{chapter.key}: the simulation ended before the chapter's start")
+
+
+@dataclass
+class _Detectors:
+    """The per-chapter infraction and intervention detectors."""
+
+    collisions: CollisionDetector
+    red_light: RedLightDetector
+    lane_departure: EpisodeCounter
+    off_road: EpisodeCounter
+    off_route: EpisodeCounter
+    stuck: EpisodeCounter
+
+    @classmethod
+    def new(cls, s: DriveSettings, ego_length_m: float) -> _Detectors:
+        return cls(
+            CollisionDetector(ego_length_m=ego_length_m),
+            RedLightDetector(),
+            EpisodeCounter(s.lane_departure_min_s),
+            EpisodeCounter(s.off_road_min_s),
+            EpisodeCounter(s.off_route_min_s),
+            EpisodeCounter(s.stuck_s),
+        )
+
+
+class ChapterDrive:
+    """One driver on one chapter (see the module docstring); :meth:`run` returns its log."""
+
+    def __init__(
+        self,
+        sim: Simulation,
+        chapter: TestChapter,
+        driver: Any,
+        world: DriveWorld,
+        settings: DriveSettings,
+        camera: CameraView | None,
+        route: RouteView | None,
+        video_frames: int = 0,
+    ) -> None:
+        self.sim, self.ls = sim, sim.ls
+        self.chapter, self.driver, self.world, self.s = chapter, driver, world, settings
+        self.camera, self.route = camera, route
+        self.video_frames = video_frames
+        self.dt = float(sim.settings.step_s)
+        human = chapter.human
+        self.human = human
+        self.human_xy = human[["x_m", "y_m"]].to_numpy()
+        self.cursor = PathCursor(self.human_xy)
+        self.route_lanes = world.lane_map.route_lanes(chapter.sumo_edges)
+        self.route_s: float | None = None
+        self.fixes: list[tuple[float, float, float]] = []  # GPS fix x, y and route s per step
+        self.log = DriveLog()
+        self.interventions = 0
+
+    # ---- the loop ---------------------------------------------------------------------------
+
+    def run(self) -> DriveLog:
+        h = self.human.iloc[0]
+        state = VehicleState(
+            float(h.x_m), float(h.y_m), float(h.heading_rad), float(h.speed_mps),
+            float(h.steering_deg),
+        )  # fmt: skip
+        mode = self.driver.mode
+        ego = _hand_over(self.sim, self.chapter, mode)
+        self.detectors = _Detectors.new(self.s, ego.length_m)
+        first = round(self.chapter.start_s / self.dt)
+        n_steps = round(self.chapter.duration_s * self.s.time_allowance / self.dt)
+        prediction: np.ndarray | None = None
+        started = time.perf_counter()
+        for k in range(n_steps):
+            t = k * self.dt
+            if mode == "sumo":
+                state = self._sumo_state(state)
+            world = self._observe_world(state)
+            progress = self._detect(t, state, world, prediction)
+            if progress >= self.cursor.length_m:
+                break
+            if mode == "replay" and k + 1 >= len(self.human):
+                break
+            reset = self._intervention(t, state, world)
+            if reset is not None:
+                state = reset
+            else:  # the state of the next step
+                state, prediction = self._decide(k, t, state, world, prediction)
+            if mode != "sumo":
+                ego.place(state)
+            self.sim.advance(first + k + 1)
+        self.log.seconds["drive_s"] = time.perf_counter() - started
+        self.log.seconds["simulated_s"] = round(k * self.dt, 3)
+        return self.log
+
+    def _sumo_state(self, previous: VehicleState) -> VehicleState:
+        reading = self.sim.ego.observe(self.chapter.chapter)
+        accel = (reading.speed_mps - previous.speed_mps) / self.dt
+        return VehicleState(
+            reading.x, reading.y, reading.heading_rad, reading.speed_mps,
+            previous.steering_wheel_deg, accel,
+        )  # fmt: skip
+
+    def _observe_world(self, state: VehicleState) -> dict[str, Any]:
+        """Agents (by id), signal states and the next signal around the ego."""
+        ls, reader = self.ls, self.sim.reader
+        nearby = ls.vehicle.getContextSubscriptionResults(EGO_ID) or {}
+        agents = {}
+        for aid, values in nearby.items():
+            if aid != EGO_ID:
+                found = reader.agents({aid: values}, state.x_m, state.y_m)
+                if found:
+                    agents[aid] = found[0]
+        tls = ls.vehicle.getNextTLS(EGO_ID)
+        nxt = tls[0] if tls else None
+        colliders = set()
+        for c in ls.simulation.getCollisions():
+            if c.collider == EGO_ID or c.victim == EGO_ID:
+                colliders.add(c.victim if c.collider == EGO_ID else c.collider)
+        return {
+            "agents": agents,
+            "signals": reader.signal_states(state.x_m, state.y_m, refresh=True),
+            "next_signal": (nxt[2], signal_char(nxt[3])) if nxt else (None, None),
+            "colliders": colliders,
+        }
+
+    # ---- detectors --------------------------------------------------------------------------
+
+    def _human_at(self, t: float) -> pd.Series | None:
+        k = round(t / self.dt)
+        return self.human.iloc[k] if k < len(self.human) else None
+
+    def _detect(
+        self, t: float, state: VehicleState, world: dict[str, Any], prediction: np.ndarray | None
+    ) -> float:
+        """Log the step and its events; return the progress along the human's path."""
+        d, ch = self.detectors, self.chapter
+        x, y = state.x_m, state.y_m
+        progress, _ = self.cursor.locate(x, y)
+        if progress >= self.cursor.length_m - COMPLETION_MARGIN_M:
+            progress = self.cursor.length_m  # the route's end is reached
+        lane_offset = self.route_lanes.offset_m(x, y)
+        off_road = self.world.lane_map.off_road(x, y)
+        hits = d.collisions.update(
+            x, y, state.heading_rad, world["agents"], world["colliders"], time_s=t
+        )
+        for aid, kind in hits:
+            self.log.event(ch, t, x, y, f"collision_{kind}", aid)
+        distance, signal = world["next_signal"]
+        if d.red_light.update(signal, distance):
+            self.log.event(ch, t, x, y, "red_light", "")
+        if d.lane_departure.update(lane_offset > self.s.lane_departure_m, t):
+            self.log.event(ch, t, x, y, "lane_departure", f"{lane_offset:.2f} m")
+        self.off_road_fired = d.off_road.update(off_road, t)
+        if self.off_road_fired:
+            self.log.event(ch, t, x, y, "off_road", "")
+        human = self._human_at(t)
+        nan = float("nan")
+        self.log.steps.append(
+            {
+                "route": ch.route, "chapter": ch.chapter, "time_s": round(t, 3),
+                "x_m": x, "y_m": y, "heading_rad": state.heading_rad,
+                "speed_mps": state.speed_mps, "accel_mps2": state.accel_mps2,
+                "steering_wheel_deg": state.steering_wheel_deg,
+                "curvature_1pm": curvature_of_steering(state.steering_wheel_deg, self.s.vehicle),
+                "predicted_steering_deg": nan if prediction is None else prediction[0, 0],
+                "predicted_speed_kmh": nan if prediction is None else prediction[0, 1],
+                "human_x_m": nan if human is None else human.x_m,
+                "human_y_m": nan if human is None else human.y_m,
+                "human_steering_deg": nan if human is None else human.steering_deg,
+                "human_speed_kmh": nan if human is None else human.speed_kmh,
+                "route_progress_m": progress, "route_length_m": self.cursor.length_m,
+                "lane_offset_m": lane_offset,
+                "speed_limit_kmh": self.route_lanes.speed_limit_mps(x, y) * 3.6,
+                "off_road": off_road,
+                "next_signal_state": signal or "", "interventions": self.interventions,
+            }
+        )  # fmt: skip
+        return progress
+
+    def _ahead_clear(self, state: VehicleState, world: dict[str, Any]) -> bool:
+        """No red or amber light and no road user close ahead: standing is not waiting."""
+        distance, signal = world["next_signal"]
+        if signal in ("r", "y") and distance is not None and distance < 60.0:
+            return False
+        c, s = math.cos(state.heading_rad), math.sin(state.heading_rad)
+        for agent in world["agents"].values():
+            dx, dy = agent.x - state.x_m, agent.y - state.y_m
+            along, across = dx * c + dy * s, -dx * s + dy * c
+            if 0.0 < along < self.s.ahead_clear_m and abs(across) < 2.5:
+                return False
+        return True
+
+    def _intervention(
+        self, t: float, state: VehicleState, world: dict[str, Any]
+    ) -> VehicleState | None:
+        """The safety driver's reset when the ego is off the road, off its route or stuck for
+        too long: back on the human's path where it had got to, at the human's speed there."""
+        d, s = self.detectors, self.s
+        off_road = self.off_road_fired
+        off_route = d.off_route.update(self.route_lanes.offset_m(state.x_m, state.y_m)
+                                       > s.off_route_m, t)  # fmt: skip
+        standing = state.speed_mps < s.stuck_speed_mps and self._ahead_clear(state, world)
+        stuck = d.stuck.update(standing, t)
+        reason = "off_road" if off_road else "off_route" if off_route else "stuck" if stuck else ""
+        if not reason:
+            return None
+        self.interventions += 1
+        self.log.event(self.chapter, t, state.x_m, state.y_m, "intervention", reason)
+        x, y, heading = self.cursor.pose_at(self.cursor.s_m)
+        nearest = int(np.argmin(np.hypot(self.human_xy[:, 0] - x, self.human_xy[:, 1] - y)))
+        human = self.human.iloc[nearest]
+        for name in ("off_road", "off_route", "stuck", "lane_departure"):
+            setattr(d, name, EpisodeCounter(getattr(d, name).min_duration_s))
+        self.route_s, self.fixes = None, []
+        if self.camera is not None:
+            self.camera.reset_motion()
+        if hasattr(self.driver, "reset"):
+            self.driver.reset()
+        return VehicleState(x, y, heading, max(float(human.speed_mps), 1.0),
+                            float(human.steering_deg))  # fmt: skip
+
+    # ---- the driver -------------------------------------------------------------------------
+
+    def _decide(
+        self,
+        k: int,
+        t: float,
+        state: VehicleState,
+        world: dict[str, Any],
+        prediction: np.ndarray | None,
+    ) -> tuple[VehicleState, np.ndarray | None]:
+        """The ego's state at the next step: the human's recorded one (replay, and a model's
+        first steps while its history fills), or the model's command through the vehicle."""
+        driver = self.driver
+        self.t = t
+        if driver.mode == "model" and k % self.s.perceive_every_n_steps:
+            if self.camera is not None and "flow" in driver.camera_keys:
+                self._camera_frame(state, world, perceive=False)  # the flow's previous frame
+        elif driver.mode == "model":
+            inputs, frame = self._perceive(state, world)
+            driver.push(inputs)
+            if driver.ready:
+                prediction = driver.predict()
+            if len(self.log.video) < self.video_frames:
+                self.log.video.append(self._video_frame(t, state, frame, inputs, prediction))
+        if driver.mode == "replay" or prediction is None:
+            nxt = self.human.iloc[min(k + 1, len(self.human) - 1)]
+            return VehicleState(
+                float(nxt.x_m), float(nxt.y_m), float(nxt.heading_rad), float(nxt.speed_mps),
+                float(nxt.steering_deg), (float(nxt.speed_mps) - state.speed_mps) / self.dt,
+            ), prediction  # fmt: skip
+        steering, speed = follow_drivelet(
+            state, float(prediction[0, 0]), float(prediction[0, 1]), self.dt, self.s.vehicle
+        )
+        return step(state, steering, speed, self.dt, self.s.vehicle), prediction
+
+    def _perceive(self, state: VehicleState, world: dict[str, Any]) -> tuple[dict, Any]:
+        """The model's inputs of this step: camera keys and route keys."""
+        inputs: dict[str, np.ndarray] = {}
+        frame = None
+        if self.camera is not None:
+            frame = self._camera_frame(state, world, perceive=True)
+            inputs.update(frame.inputs)
+        if self.route is not None:
+            inputs.update(self._route_inputs(state))
+        return inputs, frame
+
+    def _camera_frame(self, state: VehicleState, world: dict[str, Any], perceive: bool) -> Any:
+        return self.camera.observe(
+            state.x_m, state.y_m, state.heading_rad, list(world["agents"].values()),
+            world["signals"], perceive=perceive,
+        )  # fmt: skip
+
+    def _route_inputs(self, state: VehicleState) -> dict[str, np.ndarray]:
+        route, keys = self.route, self.driver.route_keys
+        lon, lat = self.world.net_to_lonlat(state.x_m, state.y_m)
+        rx, ry = self.world.road_map.to_xy(float(lat), float(lon))
+        self.route_s, _ = route.locate(float(rx), float(ry), self.route_s)
+        out: dict[str, np.ndarray] = {}
+        if "features" in keys:
+            out["features"] = route.features_at(self.route_s).astype(np.float32)
+        if "here" in keys:
+            out["here"] = route.here(self.route_s).transpose(2, 0, 1).copy()
+        if "tomtom" in keys:
+            out["tomtom"] = self._tomtom(state, route).transpose(2, 0, 1).copy()
+        return out
+
+    def _tomtom(self, state: VehicleState, route: RouteView) -> np.ndarray:
+        """The phone app's view: the ego's position with the recording's GPS error at this
+        chapter time, held between fixes, ``tomtom_lag_s`` late."""
+        k = min(round(self.t / self.dt), len(self.human) - 1)
+        h = self.human.iloc[k]
+        if h.gps_new_fix or not self.fixes:
+            x, y = state.x_m + float(h.gps_dx_m), state.y_m + float(h.gps_dy_m)
+            lon, lat = self.world.net_to_lonlat(x, y)
+            fx, fy = self.world.road_map.to_xy(float(lat), float(lon))
+            fix = (float(fx), float(fy), float(self.route_s))
+        else:
+            fix = self.fixes[-1]
+        self.fixes.append(fix)
+        lag = round(self.s.tomtom_lag_s / (self.dt * self.s.perceive_every_n_steps))
+        recent = np.asarray(self.fixes[-(lag + 30) :])
+        j = max(0, len(recent) - 1 - lag)
+        heading = gps_track_heading(recent[: j + 1, 0], recent[: j + 1, 1])[-1]
+        return route.tomtom(recent[j, 0], recent[j, 1], float(heading), recent[j, 2])
+
+    def _no_camera(self) -> np.ndarray:
+        """A black camera panel for the video of a model without a camera."""
+        camera = self.world.camera
+        return np.zeros((camera.height, camera.width, 3), np.uint8)
+
+    def _video_frame(
+        self, t: float, state: VehicleState, frame: Any, inputs: dict, prediction: np.ndarray | None
+    ) -> dict[str, Any]:
+        human = self._human_at(t)
+        render = inputs.get("here", inputs.get("tomtom"))
+        return {
+            "time_s": t,
+            "camera_rgb": self._no_camera() if frame is None else frame.rgb,
+            "render_rgb": None if render is None else render.transpose(1, 2, 0),
+            "predicted": None if prediction is None else (prediction[0, 0], prediction[0, 1]),
+            "human": None if human is None else (human.steering_deg, human.speed_kmh),
+            "applied": (state.steering_wheel_deg, state.speed_mps * 3.6),
+        }

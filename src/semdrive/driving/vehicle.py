@@ -1,0 +1,144 @@
+"""The ego's motion in closed loop: a kinematic bicycle model with human limits.
+
+The model predicts the steering-wheel angle and speed the human commanded ``command_horizon_s``
+ahead; ``follow_drivelet`` turns that into this step's targets and ``step`` moves the car
+toward them within the limits of the wheel and of a human's acceleration. Steering and
+curvature are related exactly as the recorded CAN data was made (``semdrive.sensors.can``,
+without its noise and lag), so a model that reproduces the recorded angle drives the recorded
+path.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+STRAIGHT_ARC_RAD = 1e-9  # below this heading change a step is integrated as a straight line
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Geometry of the ego and the limits a human driver keeps to."""
+
+    wheelbase_m: float = 2.7
+    steering_ratio: float = 15.0
+    max_accel_mps2: float = 2.5
+    max_decel_mps2: float = 4.0
+    max_steering_rate_deg_s: float = 400.0  # of the steering wheel
+    max_steering_wheel_deg: float = 540.0
+    command_horizon_s: float = 1.0  # how far ahead the model's first predicted step lies
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any] | None) -> VehicleConfig:
+        """From a config mapping (None: the defaults); unknown keys are an error, not ignored,
+        so a misspelt limit cannot silently fall back to its default."""
+        cfg = dict(cfg or {})
+        unknown = set(cfg) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ValueError(f"vehicle: unknown keys {sorted(unknown)}")
+        return cls(**{k: float(v) for k, v in cfg.items()})
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """Pose (centre of the car, net coordinates), speed and steering of the ego."""
+
+    x_m: float
+    y_m: float
+    heading_rad: float
+    speed_mps: float
+    steering_wheel_deg: float
+    accel_mps2: float = 0.0
+
+
+def curvature_of_steering(
+    steering_wheel_deg: float | np.ndarray, cfg: VehicleConfig
+) -> float | np.ndarray:
+    """Path curvature (1/m, + = left) of a steering-wheel angle (the inverse of
+    ``sensors.can``: road-wheel angle = wheel angle / ratio, curvature = tan(road) / wheelbase)."""
+    road_wheel_rad = np.radians(np.asarray(steering_wheel_deg, dtype=float) / cfg.steering_ratio)
+    curvature = np.tan(road_wheel_rad) / cfg.wheelbase_m
+    return float(curvature) if np.ndim(curvature) == 0 else curvature
+
+
+def steering_for_curvature(
+    curvature_1pm: float | np.ndarray, cfg: VehicleConfig
+) -> float | np.ndarray:
+    """Steering-wheel angle (deg, + = left) that drives the given curvature, as ``sensors.can``
+    derives the recorded angle from the recorded path."""
+    road_wheel_rad = np.arctan(cfg.wheelbase_m * np.asarray(curvature_1pm, dtype=float))
+    wheel_deg = np.degrees(road_wheel_rad) * cfg.steering_ratio
+    return float(wheel_deg) if np.ndim(wheel_deg) == 0 else wheel_deg
+
+
+def step(
+    state: VehicleState,
+    steering_target_deg: float,
+    speed_target_mps: float,
+    dt_s: float,
+    cfg: VehicleConfig,
+) -> VehicleState:
+    """The state ``dt_s`` later, with the wheel and the speed moved toward their targets.
+
+    The wheel turns at most ``max_steering_rate_deg_s`` and stays within its lock; the
+    acceleration stays within the human limits and the car never rolls backwards. The pose
+    follows the arc of the new curvature at the step's mean speed, which is exact for a
+    constant wheel angle and constant acceleration (a circle stays a circle at any step size).
+    """
+    if dt_s <= 0.0:
+        raise ValueError(f"dt_s must be positive, got {dt_s}")
+    max_turn_deg = cfg.max_steering_rate_deg_s * dt_s
+    wheel_deg = state.steering_wheel_deg + float(
+        np.clip(steering_target_deg - state.steering_wheel_deg, -max_turn_deg, max_turn_deg)
+    )
+    wheel_deg = float(np.clip(wheel_deg, -cfg.max_steering_wheel_deg, cfg.max_steering_wheel_deg))
+    accel_mps2 = float(
+        np.clip(
+            (speed_target_mps - state.speed_mps) / dt_s, -cfg.max_decel_mps2, cfg.max_accel_mps2
+        )
+    )
+    speed_mps = max(state.speed_mps + accel_mps2 * dt_s, 0.0)
+    accel_mps2 = (speed_mps - state.speed_mps) / dt_s  # what the car did when it stopped
+    distance_m = 0.5 * (state.speed_mps + speed_mps) * dt_s
+    curvature_1pm = float(curvature_of_steering(wheel_deg, cfg))
+    turn_rad = curvature_1pm * distance_m
+    h0 = state.heading_rad
+    if abs(turn_rad) < STRAIGHT_ARC_RAD:
+        dx_m, dy_m = distance_m * math.cos(h0), distance_m * math.sin(h0)
+    else:
+        dx_m = (math.sin(h0 + turn_rad) - math.sin(h0)) / curvature_1pm
+        dy_m = (math.cos(h0) - math.cos(h0 + turn_rad)) / curvature_1pm
+    return VehicleState(
+        x_m=state.x_m + dx_m,
+        y_m=state.y_m + dy_m,
+        heading_rad=math.remainder(h0 + turn_rad, math.tau),
+        speed_mps=speed_mps,
+        steering_wheel_deg=wheel_deg,
+        accel_mps2=accel_mps2,
+    )
+
+
+def follow_drivelet(
+    state: VehicleState,
+    predicted_steering_deg: float,
+    predicted_speed_kmh: float,
+    dt_s: float,
+    cfg: VehicleConfig,
+) -> tuple[float, float]:
+    """This step's (steering_target_deg, speed_target_mps) for a prediction of the human's
+    wheel angle and speed ``command_horizon_s`` ahead.
+
+    The prediction is where the human will be in one horizon, not where they are now: jumping
+    to it at once would turn the wheel a second early and cut every corner (and brake a second
+    early). So the controller moves linearly toward it, ``dt / horizon`` of the way per step.
+    """
+    share = min(dt_s / cfg.command_horizon_s, 1.0)
+    steering_target_deg = state.steering_wheel_deg + share * (
+        predicted_steering_deg - state.steering_wheel_deg
+    )
+    speed_target_mps = state.speed_mps + share * (predicted_speed_kmh / 3.6 - state.speed_mps)
+    return float(steering_target_deg), float(speed_target_mps)

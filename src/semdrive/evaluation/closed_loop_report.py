@@ -1,0 +1,376 @@
+"""The report's closed-loop part: how each model (and the human and SUMO reference drivers)
+drove the test chapters in the simulator, and whether Table II's open-loop accuracy predicts
+it.
+
+It reads the ``semdrive drive`` stage's folders ``<data_dir>/drive/<driver>/`` (``metrics.json``,
+``steps.parquet``, ``events.parquet``, optionally ``drive.mp4``) and writes, next to
+``results.md``: ``closed_loop.csv`` and ``closed_loop.md`` (the table, the Spearman rank
+correlation of open-loop A_δ / A_v with closed-loop autonomy and driving score across the
+models, the most common failure), ``closed_loop_chapter.png`` (all drivers on one chapter) and
+a copy of one model's ``drive.mp4``. A world without drives gets none of these files.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from scipy.stats import permutation_test, rankdata, spearmanr
+
+from semdrive.driving.pictures import plot_chapters_grid
+from semdrive.io import atomic_path, write_csv
+
+log = logging.getLogger(__name__)
+
+#: The drive stage's per-chapter and total metrics, in metrics.json.
+METRICS = (
+    "route_completion_pct", "elapsed_s", "distance_m", "collisions_vehicle",
+    "collisions_pedestrian", "red_lights", "lane_departures", "off_road_s", "speeding_pct",
+    "jerk_p95_mps3", "lateral_accel_p95_mps2", "mean_speed_kmh", "human_mean_speed_kmh",
+    "speed_ratio", "interventions", "autonomy_pct", "driving_score", "infractions_per_km",
+)  # fmt: skip
+#: The closed-loop table's columns after ``Driver``: (header, metric).
+TABLE_COLUMNS = (
+    ("Completion %", "route_completion_pct"), ("Autonomy %", "autonomy_pct"),
+    ("Driving score", "driving_score"), ("Collisions veh", "collisions_vehicle"),
+    ("Collisions ped", "collisions_pedestrian"), ("Red lights", "red_lights"),
+    ("Lane departures", "lane_departures"), ("Off-road s", "off_road_s"),
+    ("Speeding %", "speeding_pct"), ("Jerk p95 m/s³", "jerk_p95_mps3"),
+    ("Lat. acc. p95 m/s²", "lateral_accel_p95_mps2"), ("Speed / human", "speed_ratio"),
+)  # fmt: skip
+COUNT_COLUMNS = ("Collisions veh", "Collisions ped", "Red lights", "Lane departures")
+REFERENCE_ORDER = ("human", "sumo")
+#: Table II's open-loop columns (report.METRIC_COLUMNS' headers on the whole test set S).
+OPEN_LOOP_COLUMNS = {"A_delta": "S A_δ ↓", "A_v": "S A_v ↓"}
+CLOSED_LOOP_METRICS = ("autonomy_pct", "driving_score")
+EVENT_KINDS = (
+    "collision_vehicle", "collision_pedestrian", "red_light", "lane_departure", "off_road",
+    "intervention",
+)  # fmt: skip
+VIDEO_NAMES = ("drive.mp4", "drive.avi")  # .avi: DriveVideo's fallback without mp4v
+
+
+def read_drives(drive_dir: Path) -> pd.DataFrame:
+    """One row per driver folder with a ``metrics.json``: driver, kind, experiment, seed and
+    the ``total`` metrics (NaN where a metric is missing). Folders without one (a drive still
+    running or killed) are skipped and counted in the log."""
+    rows, skipped = [], 0
+    for folder in sorted(p for p in Path(drive_dir).iterdir() if p.is_dir()):
+        path = folder / "metrics.json"
+        if not path.is_file():
+            skipped += 1
+            continue
+        metrics = json.loads(path.read_text())
+        total = metrics.get("total", {})
+        row = {
+            "driver": str(metrics.get("driver") or folder.name),
+            "kind": metrics.get("kind", "model"),
+            "experiment": metrics.get("experiment"),
+            "seed": metrics.get("seed"),
+            "folder": str(folder),
+        }
+        row.update({m: total.get(m, math.nan) for m in METRICS})
+        rows.append(row)
+    log.info("closed loop: %d drives in %s, %d folders without metrics.json skipped",
+             len(rows), drive_dir, skipped)  # fmt: skip
+    columns = ["driver", "kind", "experiment", "seed", "folder", *METRICS]
+    frame = pd.DataFrame(rows, columns=columns)
+    return frame.astype({m: float for m in METRICS})
+
+
+def _model_name(row: pd.Series) -> str:
+    """The experiment a model driver ran (its folder name where metrics.json has none)."""
+    experiment = row.get("experiment")
+    return str(experiment) if isinstance(experiment, str) and experiment else str(row["driver"])
+
+
+def _ordered(drives: pd.DataFrame, order: Sequence[str]) -> pd.DataFrame:
+    """References first (human, sumo, then others), then models in ``order``, unknown last."""
+    rank = {name: k for k, name in enumerate(order)}
+
+    def key(row: pd.Series) -> tuple[int, int, str]:
+        if row["kind"] == "reference":
+            ref = REFERENCE_ORDER.index(row["driver"]) if row["driver"] in REFERENCE_ORDER else 99
+            return (0, ref, str(row["driver"]))
+        return (1, rank.get(_model_name(row), len(rank)), str(row["driver"]))
+
+    keys = [key(row) for _, row in drives.iterrows()]
+    positions = sorted(range(len(keys)), key=keys.__getitem__)
+    return drives.iloc[positions].reset_index(drop=True)
+
+
+def closed_loop_table(drives: pd.DataFrame, order: Sequence[str]) -> pd.DataFrame:
+    """The closed-loop table: one row per driver, reference drivers first (human, sumo), then
+    the models in ``order`` (the report's experiments), models not in it last."""
+    ordered = _ordered(drives, order)
+    table = pd.DataFrame({"Driver": ordered["driver"].astype(str)})
+    for header, metric in TABLE_COLUMNS:
+        table[header] = ordered[metric].astype(float).to_numpy()
+    return table
+
+
+EXACT_P_MAX_MODELS = 8  # 8! = 40320 orderings: enumerated in well under a second
+
+
+def _exact_p(x: pd.Series, y: pd.Series) -> float:
+    """Two-sided p of Spearman's rho over all orderings of ``x`` against ``y``: spearmanr's
+    p comes from a t approximation that says p = 0 for 3 models in perfect order."""
+    rank_y = rankdata(y)
+    centred_y = rank_y - rank_y.mean()
+
+    def rho(rank_x: np.ndarray, axis: int = -1) -> np.ndarray:
+        centred_x = rank_x - rank_x.mean(axis=axis, keepdims=True)
+        cov = (centred_x * centred_y).sum(axis=axis)
+        return cov / np.sqrt((centred_x**2).sum(axis=axis) * (centred_y**2).sum())
+
+    result = permutation_test((rankdata(x),), rho, permutation_type="pairings",
+                              vectorized=True, n_resamples=np.inf)  # fmt: skip
+    return float(result.pvalue)
+
+
+def _spearman(x: pd.Series, y: pd.Series) -> dict[str, Any]:
+    """rho and p (scipy's spearmanr) of two columns over the models with both values, and
+    ``p_exact`` (all orderings) for up to ``EXACT_P_MAX_MODELS``; or None and why not."""
+    both = pd.concat([x, y], axis=1).dropna()
+    n = len(both)
+    out: dict[str, Any] = {"n": n, "rho": None, "p": None, "p_exact": None, "reason": None}
+    if n < 3:
+        out["reason"] = f"fewer than 3 models with both values (n={n})"
+    elif both.iloc[:, 0].nunique() < 2 or both.iloc[:, 1].nunique() < 2:
+        constant = [str(c) for c in both.columns if both[c].nunique() < 2]
+        out["reason"] = f"constant across the models: {', '.join(constant)}"
+    else:
+        result = spearmanr(both.iloc[:, 0], both.iloc[:, 1])
+        rho, p = float(result.statistic), float(result.pvalue)
+        if math.isfinite(rho):
+            out["rho"], out["p"] = rho, p
+            if n <= EXACT_P_MAX_MODELS:
+                out["p_exact"] = _exact_p(both.iloc[:, 0], both.iloc[:, 1])
+        else:
+            out["reason"] = "Spearman's rho undefined on these values"
+    return out
+
+
+def _per_model(open_loop: pd.DataFrame, drives: pd.DataFrame) -> pd.DataFrame:
+    """One row per model experiment with a drive: its Table II open-loop columns and its
+    closed-loop metrics (the mean where several drivers ran the same experiment)."""
+    models = drives[drives["kind"] == "model"].copy()
+    columns = ["model", *OPEN_LOOP_COLUMNS, *CLOSED_LOOP_METRICS]
+    if models.empty:
+        return pd.DataFrame(columns=columns)
+    models["model"] = [_model_name(row) for _, row in models.iterrows()]
+    closed = models.groupby("model", sort=False)[list(CLOSED_LOOP_METRICS)].mean()
+    table = open_loop.drop_duplicates("Model").set_index("Model")
+    for name, header in OPEN_LOOP_COLUMNS.items():
+        values = table[header] if header in table else pd.Series(dtype=float)
+        closed[name] = pd.to_numeric(values.reindex(closed.index), errors="coerce")
+    return closed.reset_index()[columns]
+
+
+def open_vs_closed(open_loop: pd.DataFrame, drives: pd.DataFrame) -> dict[str, Any]:
+    """Spearman rank correlation across the model drivers of Table II's open-loop errors on
+    the whole test set (``S A_δ ↓``, ``S A_v ↓``, rows by ``Model`` = experiment) with the
+    closed-loop ``autonomy_pct`` and ``driving_score``. Lower errors are better and higher
+    scores are, so a negative rho means open-loop accuracy goes with driving well. Per pair:
+    ``n``, ``rho``, ``p`` (spearmanr), ``p_exact`` (all orderings, up to 8 models) and
+    ``reason``; with fewer than 3 models or a constant column, rho and p are None and
+    ``reason`` says why."""
+    per_model = _per_model(open_loop, drives)
+    pairs = {
+        f"{open_name}~{closed}": {
+            "open_loop": OPEN_LOOP_COLUMNS[open_name],
+            "closed_loop": closed,
+            **_spearman(per_model[open_name], per_model[closed]),
+        }
+        for open_name in OPEN_LOOP_COLUMNS
+        for closed in CLOSED_LOOP_METRICS
+    }
+    return {"n_models": len(per_model), "models": list(per_model["model"]), "pairs": pairs}
+
+
+def event_counts(drives: pd.DataFrame) -> pd.DataFrame:
+    """Events per driver (rows) and kind (columns) from each folder's ``events.parquet``;
+    a driver without the file gets no row."""
+    rows = {}
+    for _, row in drives.iterrows():
+        path = Path(row["folder"]) / "events.parquet"
+        if not path.is_file():
+            log.warning("closed loop: no events.parquet for %s", row["driver"])
+            continue
+        kinds = pd.read_parquet(path, columns=["kind"])["kind"].astype(str).value_counts()
+        rows[row["driver"]] = kinds
+    counts = pd.DataFrame(rows).T.fillna(0).astype(int) if rows else pd.DataFrame()
+    ordered = [*EVENT_KINDS, *sorted(set(counts.columns) - set(EVENT_KINDS))]
+    return counts.reindex(columns=ordered, fill_value=0)
+
+
+def most_common_failure(drives: pd.DataFrame) -> str:
+    """The event kind with the most events summed over the model drivers, as a sentence."""
+    models = drives[drives["kind"] == "model"]
+    if models.empty:
+        return "Most common failure across the models: not measured (no model drives)."
+    counts = event_counts(models)
+    totals = counts.sum(axis=0) if not counts.empty else pd.Series(dtype=int)
+    if totals.empty or int(totals.max()) == 0:
+        return f"No failure event in the drives of the {len(models)} model drivers."
+    top = int(totals.max())
+    kinds = [str(k) for k, v in totals.items() if int(v) == top]
+    kind_text = " and ".join(f"`{k}`" for k in kinds)
+    each = " each" if len(kinds) > 1 else ""
+    others = ", ".join(f"{k} {int(v)}" for k, v in totals.items() if str(k) not in kinds and v)
+    return (
+        f"Most common failure across the {len(counts)} model drivers: {kind_text} "
+        f"({top} events{each}, summed over the models"
+        + (f"; then {others}" if others else "")
+        + ")."
+    )
+
+
+def _correlation_text(correlation: dict[str, Any]) -> str:
+    """The paragraph answering whether open-loop accuracy predicts closed-loop driving."""
+    n = correlation["n_models"]
+    if n == 0:
+        return "Does open-loop accuracy predict closed-loop driving? Not measured: no model drives."
+    lines = [
+        f"Does open-loop accuracy predict closed-loop driving? Spearman rank correlation across "
+        f"the {n} driven models ({', '.join(correlation['models'])}) of Table II's errors on S "
+        "(lower is better) with the closed-loop scores (higher is better); a negative rho "
+        "means the more accurate model drives better.",
+        "",
+    ]
+    for pair in correlation["pairs"].values():
+        name = f"{pair['open_loop']} vs {pair['closed_loop']}"
+        if pair["rho"] is None:
+            lines.append(f"- {name}: not measured ({pair['reason']}).")
+            continue
+        rho, p = pair["rho"], pair["p"]
+        p_text = f"p = {p:.3g}"
+        if pair["p_exact"] is not None:  # few models: the exact p decides
+            p = pair["p_exact"]
+            p_text = f"exact p = {p:.3g} (t-approximation {pair['p']:.3g})"
+        verdict = (
+            "yes: the more accurate models drove better (p < 0.05)" if rho < 0 and p < 0.05
+            else "no, the opposite: the more accurate models drove worse (p < 0.05)" if p < 0.05
+            else f"not significant at this n ({'same' if rho < 0 else 'opposite'} direction)"
+        )  # fmt: skip
+        lines.append(f"- {name}: rho = {rho:+.3f}, {p_text}, n = {pair['n']}: {verdict}.")
+    return "\n".join(lines)
+
+
+def _markdown_table(table: pd.DataFrame) -> str:
+    shown = table.astype(object)
+    for column in table.columns[1:]:
+        integer = column in COUNT_COLUMNS
+        shown[column] = [
+            "" if pd.isna(v) else f"{v:.0f}" if integer else f"{v:.1f}" if "%" in column
+            else f"{v:.3g}"
+            for v in table[column]
+        ]  # fmt: skip
+    return shown.to_markdown(index=False, disable_numparse=True)
+
+
+def _chapter_steps(folder: Path, columns: list[str] | None = None) -> pd.DataFrame:
+    return pd.read_parquet(folder / "steps.parquet", columns=columns)
+
+
+def longest_common_chapter(drives: pd.DataFrame) -> tuple[str, int] | None:
+    """The longest test chapter (route length, else steps) that every driver drove."""
+    common: pd.Series | None = None
+    for _, row in drives.iterrows():
+        folder = Path(row["folder"])
+        if not (folder / "steps.parquet").is_file():
+            return None
+        steps = _chapter_steps(folder, ["route", "chapter", "route_length_m"])
+        length = steps.groupby(["route", "chapter"]).agg(
+            length_m=("route_length_m", "max"), steps=("route", "size")
+        )
+        size = length["length_m"].fillna(0) * 1e6 + length["steps"]  # length first, then steps
+        common = size if common is None else common[common.index.isin(size.index)]
+    if common is None or common.empty:
+        return None
+    route, chapter = common.idxmax()
+    return str(route), int(chapter)
+
+
+def _chapter_figure(drives: pd.DataFrame, path: Path) -> Path | None:
+    chapter = longest_common_chapter(drives)
+    if chapter is None:
+        log.warning("closed loop: no test chapter that every driver drove: no chapter figure")
+        return None
+    route, number = chapter
+    panels = {}
+    for _, row in drives.iterrows():
+        folder = Path(row["folder"])
+        steps = _chapter_steps(folder)
+        steps = steps[(steps["route"] == route) & (steps["chapter"] == number)]
+        events_path = folder / "events.parquet"
+        events = pd.read_parquet(events_path) if events_path.is_file() else pd.DataFrame()
+        if len(events):
+            events = events[(events["route"] == route) & (events["chapter"] == number)]
+        panels[str(row["driver"])] = (steps.reset_index(drop=True), events)
+    title = f"Closed-loop drives of test chapter {route}:{number} (grey: the recorded human)"
+    return plot_chapters_grid(panels, path, title)
+
+
+def _copy_video(drives: pd.DataFrame, reports_dir: Path) -> Path | None:
+    """One drive video into the report: the first model's in the table order that has one."""
+    candidates = [*drives[drives["kind"] == "model"]["folder"], *drives["folder"]]
+    for folder in candidates:
+        for name in VIDEO_NAMES:
+            source = Path(folder) / name
+            if source.is_file():
+                target = reports_dir / name
+                with atomic_path(target) as tmp:
+                    shutil.copyfile(source, tmp)
+                return target
+    return None
+
+
+def write_closed_loop(
+    drive_dir: Path, reports_dir: Path, order: Sequence[str], open_loop: pd.DataFrame
+) -> list[Path]:
+    """Write the closed-loop files to ``reports_dir`` and return them; nothing (and []) when
+    ``drive_dir`` does not exist, so worlds without drives keep the report they had."""
+    drive_dir, reports_dir = Path(drive_dir), Path(reports_dir)
+    if not drive_dir.is_dir():
+        log.info("closed loop: no %s: no closed-loop part in the report", drive_dir)
+        return []
+    drives = _ordered(read_drives(drive_dir), order)
+    table = closed_loop_table(drives, order)
+    written = [reports_dir / "closed_loop.csv", reports_dir / "closed_loop.md"]
+    write_csv(table, written[0])
+    figure = video = None
+    if len(drives):
+        figure = _chapter_figure(drives, reports_dir / "closed_loop_chapter.png")
+        video = _copy_video(drives, reports_dir)
+    text = [
+        "# Closed-loop driving\n",
+        "Each driver drove the test chapters in the simulator: the models, the recorded human "
+        "replayed and SUMO's own driver on the same route. Completion and autonomy in % of "
+        "the route and of the time without intervention; off-road in seconds; speeding: share "
+        "of time above the limit; jerk and lateral acceleration: 95th percentiles; speed / "
+        "human: mean speed over the human's on the same chapters.\n",
+    ]
+    if drives.empty:
+        text.append(f"Not measured: no drive with a metrics.json in {drive_dir}.\n")
+    else:
+        text.append(_markdown_table(table) + "\n")
+    correlation = open_vs_closed(open_loop, drives)
+    text += [_correlation_text(correlation) + "\n", most_common_failure(drives) + "\n"]
+    if figure is not None:
+        text.append(f"![all drivers on one test chapter]({figure.name})\n")
+        written.append(figure)
+    if video is not None:
+        text.append(f"Video of one drive: [{video.name}]({video.name}).\n")
+        written.append(video)
+    with atomic_path(written[1]) as tmp:
+        tmp.write_text("\n".join(text))
+    log.info("closed loop: %s", [str(p) for p in written])
+    return written
