@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 from pathlib import Path
@@ -46,7 +47,8 @@ def test_one_command_runs_the_whole_pipeline_on_the_tiny_world(tmp_path: Path) -
     expected = {
         "simulate", "matching", "features", "segmentation", "shards", "samples", "perception",
         "train@maps_only-0", "clusters", "evaluate@maps_only-0", "baseline@gbm_semantic",
-        "baseline@gbm_semantic_can", "ablation", "report",
+        "baseline@gbm_semantic_can", "ablation", "report", "drive@maps_only",
+        "drive_reference@human", "drive_reference@sumo",
     }  # fmt: skip
     assert expected <= set(lock)
     assert "world=tiny" in lock["train@maps_only-0"]["cmd"]
@@ -56,3 +58,28 @@ def test_one_command_runs_the_whole_pipeline_on_the_tiny_world(tmp_path: Path) -
         "maps_only", "gbm_semantic", "gbm_semantic_can", "constant (training mean)"
     ]  # fmt: skip
     assert not (repo / "data/embedded").exists()
+    _check_closed_loop(repo, env)
+
+
+def _check_closed_loop(repo: Path, env: dict[str, str]) -> None:
+    """The drives of the pipeline: the human replay is perfect, SUMO's driver completes its
+    route, the model's drive is scored, and a drive is the same when run again."""
+    drives = repo / "data/tiny/drive"
+    human = json.loads((drives / "human/metrics.json").read_text())["total"]
+    assert human["route_completion_pct"] == 100.0 and human["autonomy_pct"] == 100.0
+    infractions = ("collisions_vehicle", "collisions_pedestrian", "red_lights",
+                   "lane_departures", "off_road_episodes", "interventions")  # fmt: skip
+    assert all(human[k] == 0 for k in infractions), human
+    assert json.loads((drives / "sumo/metrics.json").read_text())["total"][
+        "route_completion_pct"] == 100.0  # fmt: skip
+    model = json.loads((drives / "maps_only/metrics.json").read_text())
+    assert model["kind"] == "model" and "countryside_00:1" in model["chapters"]
+    assert (drives / "maps_only/drive.mp4").stat().st_size > 0
+    assert "closed-loop" in (repo / "reports/tiny/closed_loop.md").read_text().lower()
+    again = repo / "again"
+    command = ["semdrive", "drive", "+experiment=maps_only", "world=tiny", "seed=0",
+               f"drive.out_root={again}", "drive.plots=false"]  # fmt: skip
+    done = subprocess.run(command, cwd=repo, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    first = pd.read_parquet(drives / "maps_only/steps.parquet")
+    pd.testing.assert_frame_equal(first, pd.read_parquet(again / "maps_only/steps.parquet"))

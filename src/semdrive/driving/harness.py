@@ -28,9 +28,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-import shapely
-from shapely.geometry import LineString
-from shapely.ops import substring
 
 from semdrive.driving.camera_view import CameraView
 from semdrive.driving.chapters import TestChapter
@@ -40,6 +37,7 @@ from semdrive.driving.infractions import (
     LaneMap,
     RedLightDetector,
 )
+from semdrive.driving.interventions import PathCursor, SafetyDriver
 from semdrive.driving.route_view import RouteView
 from semdrive.driving.vehicle import (
     VehicleConfig,
@@ -81,33 +79,6 @@ class DriveSettings:
         values = {k: v for k, v in cfg.items() if k in cls.__dataclass_fields__}
         values["vehicle"] = VehicleConfig.from_config(cfg.get("vehicle"))
         return cls(**values)
-
-
-class PathCursor:
-    """Progress along a polyline, searched near the last position (a route may pass the same
-    place twice; a car moves metres per step)."""
-
-    def __init__(self, xy: np.ndarray, behind_m: float = 30.0, ahead_m: float = 80.0) -> None:
-        self.line = LineString(xy)
-        self.length_m = float(self.line.length)
-        self.behind_m, self.ahead_m = behind_m, ahead_m
-        self.s_m = 0.0
-
-    def locate(self, x_m: float, y_m: float) -> tuple[float, float]:
-        """(progress, distance from the path) of a point; moves the cursor there."""
-        s0 = max(0.0, self.s_m - self.behind_m)
-        s1 = min(self.length_m, self.s_m + self.ahead_m)
-        point = shapely.Point(x_m, y_m)
-        self.s_m = s0 + float(substring(self.line, s0, s1).project(point))
-        on = self.line.interpolate(self.s_m)
-        return self.s_m, float(point.distance(on))
-
-    def pose_at(self, s_m: float) -> tuple[float, float, float]:
-        """(x, y, heading) of the path at progress ``s_m``."""
-        a = self.line.interpolate(max(0.0, s_m - 1.0))
-        b = self.line.interpolate(min(self.length_m, s_m + 1.0))
-        here = self.line.interpolate(s_m)
-        return here.x, here.y, math.atan2(b.y - a.y, b.x - a.x)
 
 
 @dataclass
@@ -199,8 +170,6 @@ class _Detectors:
     red_light: RedLightDetector
     lane_departure: EpisodeCounter
     off_road: EpisodeCounter
-    off_route: EpisodeCounter
-    stuck: EpisodeCounter
 
     @classmethod
     def new(cls, s: DriveSettings, ego_length_m: float) -> _Detectors:
@@ -209,8 +178,6 @@ class _Detectors:
             RedLightDetector(),
             EpisodeCounter(s.lane_departure_min_s),
             EpisodeCounter(s.off_road_min_s),
-            EpisodeCounter(s.off_route_min_s),
-            EpisodeCounter(s.stuck_s),
         )
 
 
@@ -237,6 +204,7 @@ class ChapterDrive:
         self.human = human
         self.human_xy = human[["x_m", "y_m"]].to_numpy()
         self.cursor = PathCursor(self.human_xy)
+        self.safety = SafetyDriver(settings, human, self.cursor)
         self.route_lanes = world.lane_map.route_lanes(chapter.sumo_edges)
         self.route_s: float | None = None
         self.fixes: list[tuple[float, float, float]] = []  # GPS fix x, y and route s per step
@@ -381,31 +349,23 @@ class ChapterDrive:
     def _intervention(
         self, t: float, state: VehicleState, world: dict[str, Any]
     ) -> VehicleState | None:
-        """The safety driver's reset when the ego is off the road, off its route or stuck for
-        too long: back on the human's path where it had got to, at the human's speed there."""
-        d, s = self.detectors, self.s
-        off_road = self.off_road_fired
-        off_route = d.off_route.update(self.route_lanes.offset_m(state.x_m, state.y_m)
-                                       > s.off_route_m, t)  # fmt: skip
-        standing = state.speed_mps < s.stuck_speed_mps and self._ahead_clear(state, world)
-        stuck = d.stuck.update(standing, t)
-        reason = "off_road" if off_road else "off_route" if off_route else "stuck" if stuck else ""
+        """The safety driver's reset (see :class:`SafetyDriver`), logged and counted."""
+        reason = self.safety.check(
+            t,
+            off_road=self.off_road_fired,
+            route_offset_m=self.route_lanes.offset_m(state.x_m, state.y_m),
+            standing=state.speed_mps < self.s.stuck_speed_mps and self._ahead_clear(state, world),
+        )
         if not reason:
             return None
         self.interventions += 1
         self.log.event(self.chapter, t, state.x_m, state.y_m, "intervention", reason)
-        x, y, heading = self.cursor.pose_at(self.cursor.s_m)
-        nearest = int(np.argmin(np.hypot(self.human_xy[:, 0] - x, self.human_xy[:, 1] - y)))
-        human = self.human.iloc[nearest]
-        for name in ("off_road", "off_route", "stuck", "lane_departure"):
-            setattr(d, name, EpisodeCounter(getattr(d, name).min_duration_s))
         self.route_s, self.fixes = None, []
         if self.camera is not None:
             self.camera.reset_motion()
         if hasattr(self.driver, "reset"):
             self.driver.reset()
-        return VehicleState(x, y, heading, max(float(human.speed_mps), 1.0),
-                            float(human.steering_deg))  # fmt: skip
+        return self.safety.reset()
 
     # ---- the driver -------------------------------------------------------------------------
 
