@@ -17,9 +17,7 @@ from semdrive.driving.interventions import RESTART_SPEED_MPS, PathCursor, Safety
 def _human(n: int = 200, speed_mps: float = 10.0) -> pd.DataFrame:
     """A human driving east along y = 0 at constant speed, 0.1 s per row."""
     x = np.arange(n) * speed_mps * 0.1
-    return pd.DataFrame(
-        {"x_m": x, "y_m": np.zeros(n), "speed_mps": speed_mps, "steering_deg": 2.0}
-    )
+    return pd.DataFrame({"x_m": x, "y_m": np.zeros(n), "speed_mps": speed_mps, "steering_deg": 2.0})
 
 
 def test_driven_edges_keeps_the_normal_edges_in_order_once_per_run() -> None:
