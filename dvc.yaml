@@ -329,7 +329,6 @@ stages:
       - data/${world}/recordings
       - data/${world}/maps
       - data/${world}/world
-      - data/${world}/annotated
       outs:
       - data/${world}/drive/${item}/steps.parquet
       - data/${world}/drive/${item}/events.parquet
