@@ -93,7 +93,7 @@ class ModelDriver:
         batch = {k: torch.from_numpy(np.stack([s[k] for s in steps]))[None] for k in keys}
         return images_to_float(batch)
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict(self) -> np.ndarray:
         """(3, 2): predicted (steering-wheel deg, speed km/h) at t+1, t+2, t+3 s."""
         return self.net(self.batch()).drivelet_real[0].numpy().astype(np.float64)
