@@ -230,7 +230,24 @@ def most_common_failure(drives: pd.DataFrame) -> str:
         f"({top} events{each}, summed over the models"
         + (f"; then {others}" if others else "")
         + ")."
+        + _intervention_reasons(models)
     )
+
+
+def _intervention_reasons(models: pd.DataFrame) -> str:
+    """Why the safety driver took over, summed over the models (off_road, off_route, stuck)."""
+    reasons: dict[str, int] = {}
+    for _, row in models.iterrows():
+        path = Path(row["folder"]) / "events.parquet"
+        if path.is_file():
+            events = pd.read_parquet(path, columns=["kind", "detail"])
+            taken_over = events[events["kind"] == "intervention"]["detail"]
+            for reason, n in taken_over.value_counts().items():
+                reasons[str(reason)] = reasons.get(str(reason), 0) + int(n)
+    if not reasons:
+        return ""
+    ranked = sorted(reasons.items(), key=lambda item: -item[1])
+    return " Interventions by reason: " + ", ".join(f"{r} {n}" for r, n in ranked) + "."
 
 
 def _correlation_text(correlation: dict[str, Any]) -> str:
