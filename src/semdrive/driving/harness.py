@@ -114,14 +114,15 @@ class _Ego:
         self.ls = ls
         self.length_m = length_m
 
-    def place(self, state: VehicleState) -> None:
-        """Put the ego's centre at the state's pose (free placement) at its speed."""
+    def place(self, state: VehicleState, keep_speed: bool = True) -> None:
+        """Put the ego's centre at the state's pose (free placement) at its speed; without
+        ``keep_speed`` SUMO's own driver takes over again from there."""
         half = 0.5 * self.length_m
         fx = state.x_m + half * math.cos(state.heading_rad)
         fy = state.y_m + half * math.sin(state.heading_rad)
         angle = (90.0 - math.degrees(state.heading_rad)) % 360.0
         self.ls.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, angle, keepRoute=2)
-        self.ls.vehicle.setSpeed(EGO_ID, max(0.0, state.speed_mps))
+        self.ls.vehicle.setSpeed(EGO_ID, max(0.0, state.speed_mps) if keep_speed else -1.0)
 
     def follow_route(self, edges: tuple[str, ...]) -> None:
         """Give SUMO the human's remaining route (its signals and lanes ahead)."""
@@ -134,7 +135,7 @@ class _Ego:
             log.info("route of the human not accepted from %s: %s", road, exc)
 
 
-def _hand_over(sim: Simulation, chapter: TestChapter, mode: str) -> _Ego:
+def _hand_over(sim: Simulation, route: tuple[str, ...], mode: str) -> _Ego:
     """The driver takes the ego: SUMO stops driving it (model, replay) or drives it with its
     default passenger type, without the human profile's speed caps (sumo)."""
     ls = sim.ls
@@ -147,7 +148,7 @@ def _hand_over(sim: Simulation, chapter: TestChapter, mode: str) -> _Ego:
     else:
         ls.vehicle.setSpeedMode(EGO_ID, 0)
         ls.vehicle.setLaneChangeMode(EGO_ID, 0)
-    ego.follow_route(chapter.sumo_edges)
+    ego.follow_route(route)
     return ego
 
 
@@ -205,7 +206,8 @@ class ChapterDrive:
         self.human_xy = human[["x_m", "y_m"]].to_numpy()
         self.cursor = PathCursor(self.human_xy)
         self.safety = SafetyDriver(settings, human, self.cursor)
-        self.route_lanes = world.lane_map.route_lanes(chapter.sumo_edges)
+        self.route_edges = world.lane_map.connected_route(chapter.sumo_edges)
+        self.route_lanes = world.lane_map.route_lanes(self.route_edges)
         self.route_s: float | None = None
         self.fixes: list[tuple[float, float, float]] = []  # GPS fix x, y and route s per step
         self.log = DriveLog()
@@ -220,7 +222,7 @@ class ChapterDrive:
             float(h.steering_deg),
         )  # fmt: skip
         mode = self.driver.mode
-        ego = _hand_over(self.sim, self.chapter, mode)
+        ego = _hand_over(self.sim, self.route_edges, mode)
         self.detectors = _Detectors.new(self.s, ego.length_m)
         first = round(self.chapter.start_s / self.dt)
         n_steps = round(self.chapter.duration_s * self.s.time_allowance / self.dt)
@@ -241,8 +243,8 @@ class ChapterDrive:
                 state = reset
             else:  # the state of the next step
                 state, prediction = self._decide(k, t, state, world, prediction)
-            if mode != "sumo":
-                ego.place(state)
+            if mode != "sumo" or reset is not None:  # SUMO's driver too is put back
+                ego.place(state, keep_speed=mode != "sumo")
             self.sim.advance(first + k + 1)
         self.log.seconds["drive_s"] = time.perf_counter() - started
         self.log.seconds["simulated_s"] = round(k * self.dt, 3)
@@ -300,7 +302,7 @@ class ChapterDrive:
             x, y, state.heading_rad, world["agents"], world["colliders"], time_s=t
         )
         for aid, kind in hits:
-            self.log.event(ch, t, x, y, f"collision_{kind}", aid)
+            self.log.event(ch, t, x, y, f"collision_{kind}", self._contact(aid, state, world))
         distance, signal = world["next_signal"]
         if d.red_light.update(signal, distance):
             self.log.event(ch, t, x, y, "red_light", "")
@@ -332,6 +334,20 @@ class ChapterDrive:
             }
         )  # fmt: skip
         return progress
+
+    @staticmethod
+    def _contact(agent_id: str, state: VehicleState, world: dict[str, Any]) -> str:
+        """A collision's detail: who, who saw it (SUMO or the footprints), where it was."""
+        source = "sumo" if agent_id in world["colliders"] else "footprint"
+        agent = world["agents"].get(agent_id)
+        if agent is None:
+            return f"{agent_id} ({source})"
+        c, s = math.cos(state.heading_rad), math.sin(state.heading_rad)
+        dx, dy = agent.x - state.x_m, agent.y - state.y_m
+        return (
+            f"{agent_id} ({source}, {agent.kind} at {dx * c + dy * s:+.1f} m ahead, "
+            f"{-dx * s + dy * c:+.1f} m left)"
+        )
 
     def _ahead_clear(self, state: VehicleState, world: dict[str, Any]) -> bool:
         """No red or amber light and no road user close ahead: standing is not waiting."""

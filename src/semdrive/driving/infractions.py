@@ -221,7 +221,7 @@ class LaneMap:
         and the junction-internal lanes of the car connections between consecutive ones."""
         if not edge_ids:
             raise ValueError("empty route")
-        edges = [self.net.getEdge(eid) for eid in edge_ids]
+        edges = [self.net.getEdge(eid) for eid in self.connected_route(edge_ids)]
         lanes = [lane for edge in edges for lane in edge.getLanes() if lane.allows("passenger")]
         for edge, following in itertools.pairwise(edges):
             for connection in edge.getOutgoing().get(following, []):
@@ -230,6 +230,20 @@ class LaneMap:
                 ):
                     lanes.extend(_via_lanes(connection, self.net))
         return RouteLanes(list({lane.getID(): lane for lane in lanes}.values()))
+
+    def connected_route(self, edge_ids: Sequence[str]) -> tuple[str, ...]:
+        """The route with the edges a 10 Hz log can miss filled in: an edge shorter than a
+        step's travel never shows up, so two logged edges that do not connect are joined by
+        the shortest path between them (sumolib's Dijkstra)."""
+        route = [edge_ids[0]]
+        for previous, following in itertools.pairwise(edge_ids):
+            a, b = self.net.getEdge(previous), self.net.getEdge(following)
+            if b not in a.getOutgoing():
+                path, _ = self.net.getShortestPath(a, b, vClass="passenger")
+                if path:
+                    route.extend(e.getID() for e in path[1:-1])
+            route.append(following)
+        return tuple(route)
 
     def off_road(self, x_m: float, y_m: float, margin_m: float = 0.5) -> bool:
         """Whether the point lies beyond the nearest drivable lane (half its width plus
