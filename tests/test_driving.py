@@ -108,7 +108,7 @@ def test_footprint_is_the_oriented_rectangle() -> None:
 
 def test_collision_detector_counts_each_contact_once() -> None:
     detector = CollisionDetector()
-    walker = AgentState("person", 2.4, 0.0, 0.0, 0.3, 0.3, 1.7)  # small: counts as 0.5 m
+    walker = AgentState("person", 2.3, 0.0, 0.0, 0.3, 0.3, 1.7)  # at the front bumper
     agents = {"overlap": _car(3.0, 0.5), "beside": _car(0.0, 3.0), "walker": walker}
     assert sorted(detector.update(0.0, 0.0, 0.0, agents, time_s=0.0)) == [
         ("overlap", "vehicle"),

@@ -22,7 +22,6 @@ from shapely import LineString, Point, Polygon, STRtree
 from semdrive.world.state import AgentState
 from semdrive.world.traffic import count_red_light_crossings
 
-MIN_PERSON_SIZE_M = 0.5  # a pedestrian's footprint is at least this square
 _CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
 _TIME_EPS_S = 1e-6  # float slack when comparing step times
 
@@ -64,9 +63,10 @@ def _collision_kind(agent: AgentState | None) -> str:
 
 
 class CollisionDetector:
-    """New contacts of the ego with other road users: footprints that overlap, or what SUMO
-    itself reported. One contact counts once, however many steps it lasts; the same agent
-    counts again only after it has been apart from the ego for ``separation_s``."""
+    """New contacts of the ego with other road users: footprints (the simulator's own sizes)
+    that overlap, or what SUMO itself reported. One contact counts once, however many steps
+    it lasts; the same agent counts again only after it has been apart from the ego for
+    ``separation_s``."""
 
     def __init__(
         self, ego_length_m: float = 4.5, ego_width_m: float = 1.8, separation_s: float = 2.0
@@ -88,9 +88,6 @@ class CollisionDetector:
         ys = np.array([a.y for a in states])
         lengths = np.array([a.length_m for a in states])
         widths = np.array([a.width_m for a in states])
-        person = np.array([a.kind == "person" for a in states])
-        lengths = np.where(person, np.maximum(lengths, MIN_PERSON_SIZE_M), lengths)
-        widths = np.where(person, np.maximum(widths, MIN_PERSON_SIZE_M), widths)
         # only agents whose bounding circles meet can touch: skip building the others' polygons
         reach_m = 0.5 * (
             np.hypot(lengths, widths) + math.hypot(self.ego_length_m, self.ego_width_m)

@@ -56,6 +56,11 @@ from semdrive.world.traffic import Simulation
 
 log = logging.getLogger(__name__)
 
+#: SUMO reports a collision only where vehicles touch (by default a gap below the follower's
+#: minGap counts), on junctions too; with ``--collision.action warn`` (the world's) it only
+#: reports, so the traffic is the recording's either way.
+SUMO_COLLISION_OPTIONS = ("--collision.mingap-factor", "0", "--collision.check-junctions", "true")
+
 
 @dataclass(frozen=True)
 class ChapterJob:
@@ -185,7 +190,9 @@ def drive_job(job: ChapterJob) -> tuple[str, DriveLog]:
     data = DataLayout(cfg["data_dir"])
     net, _, osm = _map_files(data, chapter.map_name)
     source = MapSource(chapter.map_name, "prepared", osm, osm, net, job.scratch_dir)
-    sim = Simulation(source, chapter.route_spec, cfg["world"], chapter.sumo_seed)
+    sim = Simulation(
+        source, chapter.route_spec, cfg["world"], chapter.sumo_seed, SUMO_COLLISION_OPTIONS
+    )
     frames = None
     try:
         frames = run_to_start(sim, chapter)

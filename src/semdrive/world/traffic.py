@@ -41,7 +41,7 @@ import itertools
 import logging
 import re
 import zlib
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 from xml.sax.saxutils import quoteattr
@@ -234,7 +234,10 @@ class Simulation:
         route_spec: Mapping[str, Any],
         world_cfg: Mapping[str, Any],
         seed: int,
+        sumo_options: Sequence[str] = (),
     ) -> None:
+        """``sumo_options``: further SUMO options (the closed loop's collision detection;
+        none for the recordings)."""
         import libsumo
 
         self.ls = libsumo
@@ -274,6 +277,7 @@ class Simulation:
             net_path=self.net_path,
         )
         self.reader = FrameReader(libsumo, net, s)
+        self.sumo_options = list(sumo_options)
         self.started = False
 
     # ---- SUMO ------------------------------------------------------------------------------
@@ -305,6 +309,7 @@ class Simulation:
             "--duration-log.disable", "true",
             "--no-warnings", "true",
             "--error-log", str(self.run_dir / "sumo.log"),
+            *self.sumo_options,
         ]  # fmt: skip
         try:
             ls.start(cmd)
