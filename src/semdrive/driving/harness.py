@@ -21,9 +21,12 @@ from __future__ import annotations
 
 import logging
 import math
+import pickle
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -46,7 +49,14 @@ from semdrive.driving.vehicle import (
     follow_drivelet,
     step,
 )
+from semdrive.layout import DataLayout
+from semdrive.maps.matching import MapMatcher
 from semdrive.maps.render import gps_track_heading
+from semdrive.maps.roadmap import RoadMap
+from semdrive.maps.stages import read_free_flow
+from semdrive.recording.reader import list_routes, route_info
+from semdrive.sensors.camera import CameraRenderer
+from semdrive.world.network import net_to_lonlat
 from semdrive.world.sumo_terms import EGO_ID, signal_char
 from semdrive.world.traffic import Simulation
 
@@ -81,16 +91,49 @@ class DriveSettings:
         return cls(**values)
 
 
-@dataclass
 class DriveWorld:
-    """The per-map parts a drive needs, loaded once per process."""
+    """The per-map parts a drive needs, each loaded on first use and kept for the process's
+    next chapters (the reference drivers need neither the camera nor the road map)."""
 
-    camera: Any  # CameraRenderer
-    lane_map: LaneMap
-    road_map: Any  # RoadMap
-    matcher: Any  # MapMatcher
-    free_flow: Mapping[int, float] | None
-    net_to_lonlat: Any
+    def __init__(self, data: DataLayout, map_name: str, world_cfg: Mapping[str, Any]) -> None:
+        self.data, self.map_name, self.world_cfg = data, map_name, world_cfg
+        self.net_path, self.scene_path, self.osm_path = map_files(data, map_name)
+
+    @cached_property
+    def camera(self) -> CameraRenderer:
+        with self.scene_path.open("rb") as handle:
+            scene = pickle.load(handle)
+        return CameraRenderer.from_config(scene, self.world_cfg["sensors"]["camera"])
+
+    @cached_property
+    def lane_map(self) -> LaneMap:
+        return LaneMap.from_net(self.net_path)
+
+    @cached_property
+    def road_map(self) -> RoadMap:
+        return RoadMap.from_osm(self.osm_path)
+
+    @cached_property
+    def matcher(self) -> MapMatcher:
+        return MapMatcher(self.road_map)
+
+    @cached_property
+    def free_flow(self) -> Mapping[int, float] | None:
+        return read_free_flow(self.data.maps / f"{self.map_name}.freeflow.csv")
+
+    @cached_property
+    def net_to_lonlat(self) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
+        return net_to_lonlat(self.net_path)
+
+
+def map_files(data: DataLayout, map_name: str) -> tuple[Path, Path, Path]:
+    """(SUMO net, camera scene, OSM file) of a map under a world's folders."""
+    for route_dir in list_routes(data.recordings):
+        info = route_info(route_dir)
+        if info["map"] == map_name:
+            osm = (route_dir.parent / info["map_file"]).resolve()
+            return data.world / f"{map_name}.net.xml", data.world / f"{map_name}.scene.pkl", osm
+    raise ValueError(f"no recorded route uses the map {map_name!r}")
 
 
 @dataclass

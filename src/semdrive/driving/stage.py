@@ -10,9 +10,10 @@ chapter's first frames). A model's metrics also go into its training's MLflow ru
 
 from __future__ import annotations
 
+import functools
 import logging
+import math
 import multiprocessing as mp
-import pickle
 import shutil
 import time
 from collections.abc import Mapping
@@ -34,22 +35,17 @@ from semdrive.driving.harness import (
     DriveLog,
     DriveSettings,
     DriveWorld,
+    map_files,
     run_to_start,
 )
-from semdrive.driving.infractions import LaneMap
 from semdrive.driving.pictures import DriveVideo, plot_chapter
 from semdrive.driving.route_view import RouteView, planned_route
 from semdrive.driving.scores import ScoreConfig, total_metrics
 from semdrive.io import atomic_dir, write_json
 from semdrive.layout import DataLayout
-from semdrive.maps.matching import MapMatcher
-from semdrive.maps.roadmap import RoadMap
-from semdrive.maps.stages import read_free_flow
 from semdrive.perception.cache import CACHE_FILE, CacheSpec
-from semdrive.perception.segmentation import load_segmentation
-from semdrive.recording.reader import list_routes, route_info
-from semdrive.sensors.camera import CameraRenderer, sample_photometric
-from semdrive.world.network import net_to_lonlat
+from semdrive.perception.segmentation import FrozenSegmentation, load_segmentation
+from semdrive.sensors.camera import sample_photometric
 from semdrive.world.osm_sources import MapSource
 from semdrive.world.simulate import RouteRandomness
 from semdrive.world.traffic import Simulation
@@ -89,31 +85,9 @@ _WORLDS: dict[str, DriveWorld] = {}
 _DRIVERS: dict[str, Any] = {}
 
 
-def _map_files(data: DataLayout, map_name: str) -> tuple[Path, Path, Path]:
-    """(SUMO net, camera scene, OSM file) of a map under a world's folders."""
-    for route_dir in list_routes(data.recordings):
-        info = route_info(route_dir)
-        if info["map"] == map_name:
-            osm = (route_dir.parent / info["map_file"]).resolve()
-            return data.world / f"{map_name}.net.xml", data.world / f"{map_name}.scene.pkl", osm
-    raise ValueError(f"no recorded route uses the map {map_name!r}")
-
-
 def _drive_world(cfg: Mapping[str, Any], map_name: str) -> DriveWorld:
     if map_name not in _WORLDS:
-        data = DataLayout(cfg["data_dir"])
-        net, scene_path, osm = _map_files(data, map_name)
-        with scene_path.open("rb") as handle:
-            scene = pickle.load(handle)
-        road_map = RoadMap.from_osm(osm)
-        _WORLDS[map_name] = DriveWorld(
-            camera=CameraRenderer.from_config(scene, cfg["world"]["sensors"]["camera"]),
-            lane_map=LaneMap.from_net(net),
-            road_map=road_map,
-            matcher=MapMatcher(road_map),
-            free_flow=read_free_flow(data.maps / f"{map_name}.freeflow.csv"),
-            net_to_lonlat=net_to_lonlat(net),
-        )
+        _WORLDS[map_name] = DriveWorld(DataLayout(cfg["data_dir"]), map_name, cfg["world"])
     return _WORLDS[map_name]
 
 
@@ -135,7 +109,8 @@ def _camera_view(cfg: Mapping[str, Any], world: DriveWorld, chapter: TestChapter
     world_cfg = cfg["world"]
     camera_cfg = world_cfg["sensors"]["camera"]
     rngs = RouteRandomness.for_route(int(world_cfg["seed"]), chapter.route_index)
-    chapters = range(int(chapter.route_spec["duration_s"] // chapter.route_spec["chapter_s"]))
+    spec = chapter.route_spec
+    chapters = range(math.ceil(float(spec["duration_s"]) / float(spec["chapter_s"])))
     lighting = {c: sample_photometric(rngs.lighting, float(camera_cfg["photometric_jitter"]))
                 for c in chapters}  # fmt: skip
     perception = Path(cfg["data"]["perception_dir"])
@@ -145,12 +120,18 @@ def _camera_view(cfg: Mapping[str, Any], world: DriveWorld, chapter: TestChapter
         feature_grid=tuple(info["spec"]["feature_grid"]),
         mask_size=tuple(info["spec"]["mask_size"]),
     )
-    segmentation = load_segmentation(Path(cfg["segmentation_checkpoint"]))
+    segmentation = _segmentation(str(cfg["segmentation_checkpoint"]))
     return CameraView(
         world.camera, lighting.get(chapter.chapter, {}), rngs.render, keys=driver.camera_keys,
         segmentation=segmentation, spec=spec, jpeg_quality=int(camera_cfg["jpeg_quality"]),
         rate_hz=float(world_cfg["sensors"]["rate_hz"]),
     )  # fmt: skip
+
+
+@functools.lru_cache(maxsize=1)
+def _segmentation(checkpoint: str) -> FrozenSegmentation:
+    """The frozen segmentation network, loaded once per process."""
+    return load_segmentation(Path(checkpoint))
 
 
 def _route_view(cfg: Mapping[str, Any], world: DriveWorld, chapter: TestChapter, driver: Any):
@@ -188,7 +169,7 @@ def drive_job(job: ChapterJob) -> tuple[str, DriveLog]:
     if isinstance(driver, ModelDriver):
         driver.reset()
     data = DataLayout(cfg["data_dir"])
-    net, _, osm = _map_files(data, chapter.map_name)
+    net, _, osm = map_files(data, chapter.map_name)
     source = MapSource(chapter.map_name, "prepared", osm, osm, net, job.scratch_dir)
     sim = Simulation(
         source, chapter.route_spec, cfg["world"], chapter.sumo_seed, SUMO_COLLISION_OPTIONS
