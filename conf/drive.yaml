@@ -27,6 +27,9 @@ drive:
   stuck_s: 30.0              #   no road user within ahead_clear_m) this long: an intervention
   ahead_clear_m: 20.0
   tomtom_lag_s: 1.2          # the TomTom-like render's lag (as in the features stage)
+  route_source: truth        # where the car is on its route for the map inputs: truth (its
+                             # pose) | gps (its simulated GPS, the recording's error, through
+  gps_window_fixes: 20       #   the map matcher on the last fixes, dead-reckoned in between)
   vehicle:                   # the bicycle model (world's wheelbase and steering ratio)
     wheelbase_m: ${world.sensors.can.wheelbase_m}
     steering_ratio: ${world.sensors.can.steering_ratio}

@@ -12,6 +12,7 @@ import pytest
 from semdrive.driving.chapters import driven_edges
 from semdrive.driving.harness import DriveSettings
 from semdrive.driving.interventions import RESTART_SPEED_MPS, PathCursor, SafetyDriver
+from semdrive.driving.route_view import GpsReceiver
 
 
 def _human(n: int = 200, speed_mps: float = 10.0) -> pd.DataFrame:
@@ -88,3 +89,19 @@ def test_drive_settings_read_the_config_and_the_vehicle() -> None:
         {"time_allowance": 1.5, "vehicle": {"wheelbase_m": 3.0}, "workers": 2}
     )
     assert settings.time_allowance == 1.5 and settings.vehicle.wheelbase_m == 3.0
+
+
+def test_the_gps_receiver_holds_each_fix_until_the_next_one() -> None:
+    error = np.tile([[2.0, -1.0]], (30, 1))
+    new_fix = np.zeros(30, dtype=bool)
+    new_fix[[0, 10, 20]] = True  # 1 Hz
+    receiver = GpsReceiver(error, new_fix, lambda x, y: (x, y, 60.0 + y, 25.0 + x))
+    first = receiver.read(0, 0.0, 0.0)
+    assert first.new and (first.x_m, first.y_m) == (2.0, -1.0)
+    held = receiver.read(4, 5.0, 0.0)  # the car moved, the fix did not
+    assert not held.new and (held.x_m, held.y_m) == (2.0, -1.0)
+    # read every other row: a fix that arrived on a row not read is not missed
+    fresh = receiver.read(12, 12.0, 0.0)
+    assert fresh.new and fresh.x_m == 14.0
+    receiver.reset()
+    assert receiver.read(13, 13.0, 0.0).new  # after an intervention: a new fix at once

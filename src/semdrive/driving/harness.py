@@ -41,7 +41,7 @@ from semdrive.driving.infractions import (
     RedLightDetector,
 )
 from semdrive.driving.interventions import PathCursor, SafetyDriver
-from semdrive.driving.route_view import RouteView
+from semdrive.driving.route_view import GpsReceiver, GpsRouteCursor, RouteView
 from semdrive.driving.vehicle import (
     VehicleConfig,
     VehicleState,
@@ -82,12 +82,18 @@ class DriveSettings:
     stuck_s: float = 30.0
     ahead_clear_m: float = 20.0
     tomtom_lag_s: float = 1.2
+    route_source: str = "truth"
+    gps_window_fixes: int = 20
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> DriveSettings:
         values = {k: v for k, v in cfg.items() if k in cls.__dataclass_fields__}
         values["vehicle"] = VehicleConfig.from_config(cfg.get("vehicle"))
+        if values.get("route_source", "truth") not in ("truth", "gps"):
+            raise ValueError(
+                f"drive.route_source must be truth or gps, not {values['route_source']!r}"
+            )
         return cls(**values)
 
 
@@ -253,6 +259,15 @@ class ChapterDrive:
         self.route_lanes = world.lane_map.route_lanes(self.route_edges)
         self.route_s: float | None = None
         self.fixes: list[tuple[float, float, float]] = []  # GPS fix x, y and route s per step
+        self.gps = GpsReceiver(
+            human[["gps_dx_m", "gps_dy_m"]].to_numpy(), human["gps_new_fix"].to_numpy(),
+            self._net_to_road,
+        )  # fmt: skip
+        self.gps_route = (
+            GpsRouteCursor(world.matcher, route, settings.gps_window_fixes)
+            if route is not None and settings.route_source == "gps"
+            else None
+        )
         self.log = DriveLog()
         self.interventions = 0
 
@@ -420,6 +435,9 @@ class ChapterDrive:
         self.interventions += 1
         self.log.event(self.chapter, t, state.x_m, state.y_m, "intervention", reason)
         self.route_s, self.fixes = None, []
+        self.gps.reset()
+        if self.gps_route is not None:
+            self.gps_route.reset()
         if self.camera is not None:
             self.camera.reset_motion()
         if hasattr(self.driver, "reset"):
@@ -478,33 +496,37 @@ class ChapterDrive:
             world["signals"], perceive=perceive,
         )  # fmt: skip
 
-    def _route_inputs(self, state: VehicleState) -> dict[str, np.ndarray]:
-        route, keys = self.route, self.driver.route_keys
-        lon, lat = self.world.net_to_lonlat(state.x_m, state.y_m)
+    def _net_to_road(self, x_m: float, y_m: float) -> tuple[float, float, float, float]:
+        """Net metres -> (road-map x, y, lat, lon)."""
+        lon, lat = self.world.net_to_lonlat(x_m, y_m)
         rx, ry = self.world.road_map.to_xy(float(lat), float(lon))
-        self.route_s, _ = route.locate(float(rx), float(ry), self.route_s)
+        return float(rx), float(ry), float(lat), float(lon)
+
+    def _route_inputs(self, state: VehicleState) -> dict[str, np.ndarray]:
+        """The semantic map vector and renders at the ego's place on its route: located from
+        its true pose (``route_source: truth``) or from its GPS through the map matcher
+        (``gps``)."""
+        route, keys = self.route, self.driver.route_keys
+        row = min(round(self.t / self.dt), len(self.human) - 1)
+        fix = self.gps.read(row, state.x_m, state.y_m)
+        if self.gps_route is not None:
+            self.route_s = self.gps_route.update(self.t, fix.lat, fix.lon, fix.new, state.speed_mps)
+        if self.gps_route is None or self.route_s is None:
+            rx, ry, _, _ = self._net_to_road(state.x_m, state.y_m)
+            self.route_s, _ = route.locate(rx, ry, self.route_s)
+        self.fixes.append((fix.x_m, fix.y_m, float(self.route_s)))
         out: dict[str, np.ndarray] = {}
         if "features" in keys:
             out["features"] = route.features_at(self.route_s).astype(np.float32)
         if "here" in keys:
             out["here"] = route.here(self.route_s).transpose(2, 0, 1).copy()
         if "tomtom" in keys:
-            out["tomtom"] = self._tomtom(state, route).transpose(2, 0, 1).copy()
+            out["tomtom"] = self._tomtom(route).transpose(2, 0, 1).copy()
         return out
 
-    def _tomtom(self, state: VehicleState, route: RouteView) -> np.ndarray:
-        """The phone app's view: the ego's position with the recording's GPS error at this
-        chapter time, held between fixes, ``tomtom_lag_s`` late."""
-        k = min(round(self.t / self.dt), len(self.human) - 1)
-        h = self.human.iloc[k]
-        if h.gps_new_fix or not self.fixes:
-            x, y = state.x_m + float(h.gps_dx_m), state.y_m + float(h.gps_dy_m)
-            lon, lat = self.world.net_to_lonlat(x, y)
-            fx, fy = self.world.road_map.to_xy(float(lat), float(lon))
-            fix = (float(fx), float(fy), float(self.route_s))
-        else:
-            fix = self.fixes[-1]
-        self.fixes.append(fix)
+    def _tomtom(self, route: RouteView) -> np.ndarray:
+        """The phone app's view: the held GPS fix of ``tomtom_lag_s`` ago, rotated by the GPS
+        track's heading, the route split where the car was then."""
         lag = round(self.s.tomtom_lag_s / (self.dt * self.s.perceive_every_n_steps))
         recent = np.asarray(self.fixes[-(lag + 30) :])
         j = max(0, len(recent) - 1 - lag)

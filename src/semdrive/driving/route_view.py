@@ -12,8 +12,10 @@ step at the ego's matched position (HERE-style) or at its simulated, lagged GPS 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections import deque
+from collections.abc import Callable, Mapping
 from dataclasses import replace
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -124,3 +126,80 @@ class RouteView:
             gps_x_m, gps_y_m, gps_heading_rad, self.path, s_m, self._buffer
         )
         return self._resize(image)
+
+
+class Fix(NamedTuple):
+    """A GPS fix in road-map metres and WGS84, and whether it arrived this step."""
+
+    x_m: float
+    y_m: float
+    lat: float
+    lon: float
+    new: bool
+
+
+class GpsReceiver:
+    """The ego's GPS: its true position plus the recording's own error at the same chapter
+    time, with a new fix wherever the recording had one and the last fix held in between
+    (1 Hz). ``locate`` maps net metres to (road-map x, y, lat, lon)."""
+
+    def __init__(
+        self,
+        error_xy_m: np.ndarray,
+        new_fix: np.ndarray,
+        locate: Callable[[float, float], tuple[float, float, float, float]],
+    ) -> None:
+        self.error_xy_m = np.asarray(error_xy_m, dtype=np.float64)
+        self.new_fix = np.asarray(new_fix, dtype=bool)
+        self.locate = locate
+        self.fix: tuple[float, float, float, float] | None = None
+        self._last_row = -1
+
+    def read(self, row: int, x_m: float, y_m: float) -> Fix:
+        """The fix at log row ``row`` for an ego at net metres (x, y)."""
+        row = min(row, len(self.new_fix) - 1)
+        new = self.fix is None or bool(self.new_fix[self._last_row + 1 : row + 1].any())
+        if new:
+            dx, dy = self.error_xy_m[row]
+            self.fix = self.locate(x_m + dx, y_m + dy)
+        self._last_row = max(self._last_row, row)
+        return Fix(*self.fix, new)
+
+    def reset(self) -> None:
+        """After an intervention: the next read is a new fix."""
+        self.fix = None
+
+
+class GpsRouteCursor:
+    """The ego's place on its route from its GPS alone, as a navigation system knows it: each
+    new fix, the last ``window`` fixes are map-matched again (the pipeline's HMM matcher) and
+    the newest matched position is located on the route; in between, the position is dead-
+    reckoned with the car's own speed."""
+
+    def __init__(self, matcher: MapMatcher, route: RouteView, window: int = 20) -> None:
+        self.matcher = matcher
+        self.route = route
+        self.fixes: deque[tuple[float, float, float]] = deque(maxlen=window)
+        self.s_m: float | None = None
+        self._time_s = 0.0
+
+    def update(
+        self, time_s: float, fix_lat: float, fix_lon: float, new: bool, speed_mps: float
+    ) -> float | None:
+        """The route position at ``time_s`` (None until the first fix is matched)."""
+        if self.s_m is not None:
+            self.s_m += speed_mps * (time_s - self._time_s)
+        self._time_s = time_s
+        if new:
+            self.fixes.append((time_s, fix_lat, fix_lon))
+            t, lat, lon = (np.array(v) for v in zip(*self.fixes, strict=True))
+            _, rows = self.matcher.match_held_fixes(t, lat, lon)
+            if rows.chain[-1] >= 0 and np.isfinite(rows.matched_x[-1]):
+                self.s_m, _ = self.route.locate(
+                    float(rows.matched_x[-1]), float(rows.matched_y[-1]), self.s_m
+                )
+        return self.s_m
+
+    def reset(self) -> None:
+        self.fixes.clear()
+        self.s_m = None
