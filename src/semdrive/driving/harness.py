@@ -530,8 +530,10 @@ class ChapterDrive:
         lag = round(self.s.tomtom_lag_s / (self.dt * self.s.perceive_every_n_steps))
         recent = np.asarray(self.fixes[-(lag + 30) :])
         j = max(0, len(recent) - 1 - lag)
-        heading = gps_track_heading(recent[: j + 1, 0], recent[: j + 1, 1])[-1]
-        return route.tomtom(recent[j, 0], recent[j, 1], float(heading), recent[j, 2])
+        heading = float(gps_track_heading(recent[: j + 1, 0], recent[: j + 1, 1])[-1])
+        if not math.isfinite(heading):  # no move between fixes yet (a start, a reset): the
+            heading = float(route.path.heading_at(recent[j, 2]))  # route's direction
+        return route.tomtom(recent[j, 0], recent[j, 1], heading, recent[j, 2])
 
     def _no_camera(self) -> np.ndarray:
         """A black camera panel for the video of a model without a camera."""
