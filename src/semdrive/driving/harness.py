@@ -354,7 +354,7 @@ class ChapterDrive:
         progress, _ = self.cursor.locate(x, y)
         if progress >= self.cursor.length_m - COMPLETION_MARGIN_M:
             progress = self.cursor.length_m  # the route's end is reached
-        lane_offset = self.route_lanes.offset_m(x, y)
+        lane_offset = self.lane_offset_m = self.route_lanes.offset_m(x, y)
         off_road = self.world.lane_map.off_road(x, y)
         hits = d.collisions.update(
             x, y, state.heading_rad, world["agents"], world["colliders"], time_s=t
@@ -427,7 +427,7 @@ class ChapterDrive:
         reason = self.safety.check(
             t,
             off_road=self.off_road_fired,
-            route_offset_m=self.route_lanes.offset_m(state.x_m, state.y_m),
+            route_offset_m=self.lane_offset_m,
             standing=state.speed_mps < self.s.stuck_speed_mps and self._ahead_clear(state, world),
         )
         if not reason:

@@ -17,7 +17,6 @@ import numpy as np
 import pandas as pd
 import shapely
 from shapely.geometry import LineString
-from shapely.ops import substring
 
 from semdrive.driving.infractions import EpisodeCounter
 from semdrive.driving.vehicle import VehicleState
@@ -31,19 +30,27 @@ class PathCursor:
     place twice; a car moves metres per step)."""
 
     def __init__(self, xy: np.ndarray, behind_m: float = 30.0, ahead_m: float = 80.0) -> None:
-        self.line = LineString(xy)
-        self.length_m = float(self.line.length)
+        xy = np.asarray(xy, dtype=np.float64)
+        keep = np.r_[True, np.hypot(*np.diff(xy, axis=0).T) > 1e-6]  # standing: one vertex
+        self.xy = xy[keep]
+        self.line = LineString(self.xy)
+        self.vertex_s_m = np.r_[0.0, np.cumsum(np.hypot(*np.diff(self.xy, axis=0).T))]
+        self.length_m = float(self.vertex_s_m[-1])
         self.behind_m, self.ahead_m = behind_m, ahead_m
         self.s_m = 0.0
 
     def locate(self, x_m: float, y_m: float) -> tuple[float, float]:
         """(progress, distance from the path) of a point; moves the cursor there."""
-        s0 = max(0.0, self.s_m - self.behind_m)
-        s1 = min(self.length_m, self.s_m + self.ahead_m)
+        s = self.vertex_s_m
+        i0 = max(0, int(np.searchsorted(s, self.s_m - self.behind_m, side="right")) - 1)
+        i1 = min(len(s), int(np.searchsorted(s, self.s_m + self.ahead_m, side="left")) + 1)
         point = shapely.Point(x_m, y_m)
-        self.s_m = s0 + float(substring(self.line, s0, s1).project(point))
-        on = self.line.interpolate(self.s_m)
-        return self.s_m, float(point.distance(on))
+        if i1 - i0 < 2:
+            window, start = self.line, 0.0
+        else:  # only the vertices near the last place: a small line is cheap to project on
+            window, start = LineString(self.xy[i0:i1]), float(s[i0])
+        self.s_m = start + float(window.project(point))
+        return self.s_m, float(point.distance(self.line.interpolate(self.s_m)))
 
     def pose_at(self, s_m: float) -> tuple[float, float, float]:
         """(x, y, heading) of the path at progress ``s_m``."""

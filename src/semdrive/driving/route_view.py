@@ -21,7 +21,6 @@ import cv2
 import numpy as np
 import shapely
 from shapely.geometry import LineString
-from shapely.ops import substring
 
 from semdrive.dataset.encoding import encode_semantic_features
 from semdrive.maps.annotate import AnnotateConfig, annotator_for
@@ -92,8 +91,8 @@ class RouteView:
         else:
             s0 = max(0.0, near_s_m - SEARCH_BEHIND_M)
             s1 = min(self.path.length_m, near_s_m + SEARCH_AHEAD_M)
-            window = substring(self.line, s0, s1)
-            s = s0 + float(window.project(point))
+            window = self.path.polyline(s0, s1)
+            s = s0 + float(LineString(window).project(point)) if len(window) >= 2 else s0
         px, py = self.path.point_at(s)
         return s, math.hypot(float(px) - x_m, float(py) - y_m)
 
