@@ -36,6 +36,10 @@ from semdrive.training.reproducibility import make_deterministic
 log = logging.getLogger(__name__)
 #: The file in a checkpoint folder naming the MLflow run its training wrote.
 RUN_ID_FILE = "mlflow_run_id.txt"
+#: The checkpoint with the lowest validation loss: the one evaluated, driven and reported.
+BEST_CHECKPOINT = "best.ckpt"
+#: The checkpoint of the last finished epoch: the one a killed run resumes from.
+LAST_CHECKPOINT = "last.ckpt"
 
 
 def available_experiments() -> list[str]:
@@ -150,6 +154,15 @@ def prepare(cfg: DictConfig) -> tuple[DictConfig, ShardDataModule, LightningModu
     module = build_lightning_module(cfg, stats)
     datamodule.select_inputs(module.net.inputs)
     return cfg, datamodule, module
+
+
+def evaluated_checkpoint(checkpoint_dir: str | Path) -> Path:
+    """The checkpoint of ``checkpoint_dir`` that evaluation and driving load: the best
+    validation loss of the run (not the last epoch, which may be past it)."""
+    path = Path(checkpoint_dir) / BEST_CHECKPOINT
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint {path}: train the experiment first")
+    return path
 
 
 def read_run_id(checkpoint_dir: str | Path) -> str | None:
