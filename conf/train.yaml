@@ -42,6 +42,9 @@ mlflow:
 # one folder per world, experiment and seed; a run at another size than the world's own
 # (size=paper on the embedded world) goes to checkpoints/<world>-<size>/...
 checkpoint_dir: checkpoints/${world.name}${size_tag:${size.name},${world.name}}/${experiment.name}/seed${seed}
+# the run's MLflow id, dates and wall times: apart from the checkpoints (they differ on every
+# run, so DVC does not cache them)
+run_file: ${data_dir}/runs/${experiment.name}${size_tag:${size.name},${world.name}}/seed${seed}.json
 ckpt_path: null               # last = resume from checkpoint_dir/last.ckpt (a killed run)
 seed: 0
 fast_dev_run: false

@@ -358,15 +358,31 @@ def test_training_follows_the_schedule(name: str) -> None:
 def test_early_stopping_is_configured_by_the_size() -> None:
     from semdrive.training.run import training_callbacks
 
-    cfg = compose_experiment("maps_only", size="embedded")
+    cfg = compose_experiment("maps_only", size="paper")
     stops = [c for c in training_callbacks(cfg, Path("unused")) if isinstance(c, EarlyStopping)]
     assert (
         len(stops) == 1
         and stops[0].monitor == "val/loss"
-        and stops[0].patience == cfg.size.early_stopping_patience == 3
+        and stops[0].patience == cfg.size.early_stopping_patience == 2
     )
-    cfg.size.early_stopping_patience = None
+    # the embedded size trains every network its whole schedule: no early stop
+    cfg = compose_experiment("maps_only", size="embedded")
     assert not any(isinstance(c, EarlyStopping) for c in training_callbacks(cfg, Path(".")))
+
+
+def test_every_network_trains_under_the_same_rule() -> None:
+    """The same cap, batches and stopping rule whatever the experiment (a fair Table II)."""
+    from semdrive.experiment import available_experiments
+
+    rules = set()
+    for name in available_experiments():  # an experiment's file could override the size
+        size = compose_experiment(name, size="embedded").size
+        rule = (size.epochs, size.train_batches_per_epoch, size.early_stopping_patience)
+        rules.add((*rule, "epochs_by_experiment" in size))
+    assert len(rules) == 1  # one cap and one batch count for all
+    (epochs, batches, patience, per_experiment_caps) = rules.pop()
+    assert epochs >= 1 and batches >= 1
+    assert patience is None and not per_experiment_caps  # no early stop, no per-model caps
 
 
 def test_the_learning_rate_sweep_gives_every_rate_its_own_run() -> None:

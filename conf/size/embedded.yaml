@@ -13,19 +13,13 @@ camera_latent: 256     # width of z_I (the cached encoder's output)
 map_latent: 128        # width of z_M
 map_pool: 2            # AlexNet feature cells kept per side
 batch_size: 32
-# An epoch is 100 batches (3,200 sequences), each followed by a validation pass over one
-# sample per second of the validation routes; training stops when val/loss has not improved
-# for `early_stopping_patience` epochs, or at the cap: `epochs`, or the experiment's entry
-# in `epochs_by_experiment`. The caps give each model about 3-5 minutes on one core, so
-# cheap models see more sequences than costly ones (camera 48k, maps 25.6k, masks 16k).
+# The one training rule of every network: `epochs` epochs of `train_batches_per_epoch` batches
+# (3,200 sequences), each followed by a validation pass over one sample per second of the
+# validation routes; the learning-rate schedule (warm-up + cosine) spans exactly these epochs,
+# and the checkpoint evaluated, driven and reported is the epoch with the lowest val/loss
+# (best.ckpt). No early stop: a run that stopped early would end before its schedule had
+# annealed.
 epochs: 5
 train_batches_per_epoch: 100
 val_batches_per_epoch: null  # all of data.val_every_n_frames' samples
-early_stopping_patience: 3
-epochs_by_experiment:
-  camera: 15
-  semantic: 15
-  xu2017: 15
-  maps_only: 8
-  render: 6
-  hecker2018: 6
+early_stopping_patience: null

@@ -13,6 +13,5 @@ epochs: 3
 train_batches_per_epoch: null  # a whole pass over the training split
 val_batches_per_epoch: 200    # validation batches per epoch
 # Training stops when val/loss has not improved for this many validations (epochs); null =
-# never early. Cheap models may train longer: experiment name -> epochs (else `epochs`).
+# never early. Every network trains under this rule; best.ckpt is the one evaluated.
 early_stopping_patience: 2
-epochs_by_experiment: {}

@@ -12,6 +12,5 @@ epochs: 1
 train_batches_per_epoch: 4
 val_batches_per_epoch: 2    # validation batches per epoch
 # Training stops when val/loss has not improved for this many validations (epochs); null =
-# never early. Cheap models may train longer: experiment name -> epochs (else `epochs`).
+# never early. Every network trains under this rule; best.ckpt is the one evaluated.
 early_stopping_patience: 2
-epochs_by_experiment: {}

@@ -16,6 +16,7 @@ from __future__ import annotations
 import copy
 import json
 import logging
+import time
 from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
@@ -28,18 +29,19 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from semdrive.config import conf_dir
 from semdrive.dataset.datamodule import ShardDataModule
+from semdrive.io import write_json
 from semdrive.models.batch import NormalisationStats
 from semdrive.models.driving import DrivingModel
 from semdrive.perception.cache import CACHE_FILE
 from semdrive.training.reproducibility import make_deterministic
 
 log = logging.getLogger(__name__)
-#: The file in a checkpoint folder naming the MLflow run its training wrote.
-RUN_ID_FILE = "mlflow_run_id.txt"
 #: The checkpoint with the lowest validation loss: the one evaluated, driven and reported.
 BEST_CHECKPOINT = "best.ckpt"
 #: The checkpoint of the last finished epoch: the one a killed run resumes from.
 LAST_CHECKPOINT = "last.ckpt"
+#: Beside the checkpoints: what the run was given and got (epochs, sequences, loss history).
+TRAINING_SUMMARY = "training.json"
 
 
 def available_experiments() -> list[str]:
@@ -141,9 +143,6 @@ def prepare(cfg: DictConfig) -> tuple[DictConfig, ShardDataModule, LightningModu
         shapes = _cache_shapes(cfg.data.get("perception_dir"))
         if shapes is not None:
             cfg.data.perception = shapes
-        by_experiment = cfg.size.get("epochs_by_experiment") or {}
-        if cfg.experiment.name in by_experiment:  # cheap models train for more epochs
-            cfg.trainer.max_epochs = int(by_experiment[cfg.experiment.name])
         masks = OmegaConf.select(cfg, "model.net.camera.masks")
         if masks is not None and "network" in masks:  # computed from the frames
             checkpoint = Path(cfg.segmentation_checkpoint)
@@ -165,7 +164,33 @@ def evaluated_checkpoint(checkpoint_dir: str | Path) -> Path:
     return path
 
 
-def read_run_id(checkpoint_dir: str | Path) -> str | None:
-    """The MLflow run id the training in ``checkpoint_dir`` wrote, or ``None``."""
-    path = Path(checkpoint_dir) / RUN_ID_FILE
-    return path.read_text().strip() if path.is_file() else None
+def read_run_id(run_file: str | Path) -> str | None:
+    """The MLflow run id a training wrote to its ``run_file``, or ``None``."""
+    path = Path(run_file)
+    return json.loads(path.read_text()).get("run_id") if path.is_file() else None
+
+
+def update_run_file(run_file: str | Path, **fields: Any) -> None:
+    """Merge ``fields`` into a run's ``run_file`` (atomically)."""
+    path = Path(run_file)
+    record = json.loads(path.read_text()) if path.is_file() else {}
+    write_json({**record, **fields}, path)
+
+
+def log_run_metrics(cfg: DictConfig, metrics: dict[str, float], tags: dict[str, str]) -> str | None:
+    """Add ``metrics`` (and ``tags``) to the MLflow run the experiment's training wrote
+    (evaluation, driving); ``None``, with a warning, where there is none."""
+    from mlflow.entities import Metric
+    from mlflow.tracking import MlflowClient
+
+    run_id = read_run_id(cfg.run_file)
+    if run_id is None:
+        log.warning("no MLflow run in %s: %d metrics not logged", cfg.run_file, len(metrics))
+        return None
+    client = MlflowClient(tracking_uri=cfg.mlflow.tracking_uri)
+    now = int(time.time() * 1000)
+    values = [Metric(k, float(v), now, 0) for k, v in metrics.items() if v == v]  # no NaN
+    client.log_batch(run_id, metrics=values)
+    for key, value in tags.items():
+        client.set_tag(run_id, key, value)
+    return run_id

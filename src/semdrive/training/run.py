@@ -1,26 +1,38 @@
 """Training one experiment: shards -> Lightning -> checkpoints + an MLflow run.
 
 The MLflow run gets the full resolved config as params and tags for the
-experiment name and the paper's model id. Checkpoints go to
-``checkpoint_dir`` (``last.ckpt`` after every epoch and at the end); with
-``ckpt_path=last`` a killed run resumes from there, in the same MLflow run.
+experiment name and the paper's model id. ``checkpoint_dir`` holds two checkpoints:
+``best.ckpt`` (the lowest ``val/loss``: the one evaluated, driven and reported) and
+``last.ckpt`` (after every epoch); with ``ckpt_path=last`` a killed run resumes from there,
+in the same MLflow run. The run's id, dates and times go to ``run_file``, apart from the
+checkpoints, so an unchanged run's outputs hash the same.
 """
 
 from __future__ import annotations
 
+import datetime
 import json
 import logging
+import time
 import warnings
 from pathlib import Path
 from typing import Any
 
 import lightning as L
+import numpy as np
 from lightning.pytorch.callbacks import EarlyStopping, LearningRateMonitor, ModelCheckpoint
 from lightning.pytorch.loggers import MLFlowLogger
 from omegaconf import DictConfig, OmegaConf
 
 from semdrive.errors import one_handler_per_record
-from semdrive.experiment import RUN_ID_FILE, prepare, read_run_id
+from semdrive.experiment import (
+    BEST_CHECKPOINT,
+    LAST_CHECKPOINT,
+    TRAINING_SUMMARY,
+    prepare,
+    read_run_id,
+    update_run_file,
+)
 from semdrive.io import write_json
 
 log = logging.getLogger(__name__)
@@ -46,19 +58,53 @@ def _flat_params(cfg: DictConfig) -> dict[str, Any]:
     }
 
 
+class EpochHistory(L.Callback):
+    """The epoch means of the training and validation loss, for the report's learning curves
+    (read from the stage's files, not from MLflow)."""
+
+    def __init__(self) -> None:
+        self.epochs: list[dict[str, float]] = []
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        metrics = trainer.callback_metrics
+        row = {"epoch": int(trainer.current_epoch), "sequences": sequences_seen(trainer)}
+        for key, name in (("train/loss_epoch", "train_loss"), ("val/loss", "val_loss")):
+            if key in metrics:
+                row[name] = float(metrics[key])
+        self.epochs.append(row)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"epochs": self.epochs}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.epochs = list(state_dict.get("epochs", []))
+
+
+def sequences_seen(trainer: L.Trainer) -> int:
+    """Training sequences the run has seen so far, over all devices (counted in finished
+    batches, not optimiser steps: the GAN steps two optimisers per batch)."""
+    batch = int(trainer.datamodule.batch_size) if trainer.datamodule is not None else 1
+    batches = trainer.fit_loop.epoch_loop.batch_progress.total.completed
+    return int(batches) * batch * int(trainer.world_size)
+
+
 def training_callbacks(cfg: DictConfig, checkpoint_dir: Path) -> list[L.Callback]:
-    """Checkpoints after every epoch (``last.ckpt`` for resuming), the learning rate into
-    MLflow, and early stopping on ``val/loss`` when ``size.early_stopping_patience`` is set
-    (its state is in the checkpoints, so a resumed run keeps counting)."""
+    """The best (``best.ckpt``, lowest ``val/loss``) and the last checkpoint (``last.ckpt``,
+    for resuming), the learning rate into MLflow, the loss history, and early stopping on
+    ``val/loss`` when ``size.early_stopping_patience`` is set (its state is in the
+    checkpoints, so a resumed run keeps counting)."""
     callbacks: list[L.Callback] = [
         ModelCheckpoint(
             dirpath=checkpoint_dir,
-            filename="epoch{epoch:03d}",
+            filename=BEST_CHECKPOINT.removesuffix(".ckpt"),
+            monitor="val/loss",
+            mode="min",
             save_last=True,
-            save_top_k=-1,
+            save_top_k=1,
             auto_insert_metric_name=False,
         ),
         LearningRateMonitor(logging_interval="step"),
+        EpochHistory(),
     ]
     patience = cfg.size.get("early_stopping_patience")
     if patience:
@@ -66,28 +112,31 @@ def training_callbacks(cfg: DictConfig, checkpoint_dir: Path) -> list[L.Callback
     return callbacks
 
 
-def train(cfg: DictConfig) -> dict[str, float]:
-    """Fit one experiment; return the final logged metrics."""
+def train(cfg: DictConfig) -> dict[str, Any]:
+    """Fit one experiment; return its budget and loss history (:func:`training_summary`)."""
     one_handler_per_record()
+    started = time.perf_counter()
     cfg, datamodule, module = prepare(cfg)
     checkpoint_dir = Path(cfg.checkpoint_dir)
     checkpoint_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = cfg.ckpt_path
-    run_id_file = checkpoint_dir / RUN_ID_FILE
-    resume = ckpt_path == "last" and (checkpoint_dir / "last.ckpt").is_file()
+    run_file = Path(cfg.run_file)
+    resume = ckpt_path == "last" and (checkpoint_dir / LAST_CHECKPOINT).is_file()
     if ckpt_path == "last":
-        ckpt_path = str(checkpoint_dir / "last.ckpt") if resume else None
+        ckpt_path = str(checkpoint_dir / LAST_CHECKPOINT) if resume else None
+    elif ckpt_path is None:  # a fresh run: no checkpoint of an earlier one is left to mix in
+        for name in (BEST_CHECKPOINT, LAST_CHECKPOINT):
+            (checkpoint_dir / name).unlink(missing_ok=True)
     logger = MLFlowLogger(
         experiment_name=cfg.mlflow.experiment_name,
         tracking_uri=cfg.mlflow.tracking_uri,
         run_name=cfg.mlflow.get("run_name") or cfg.experiment.name,
-        run_id=read_run_id(checkpoint_dir) if resume else None,
+        run_id=read_run_id(run_file) if resume else None,
         tags={
             "experiment": cfg.experiment.name,
             "paper_model_id": str(cfg.experiment.paper_model_id),
             "size": str(cfg.size.name),
             "world": str(cfg.world.name),
-            "data_dir": str(cfg.data_dir),
             "seed": str(cfg.seed),  # the report's mean ± std runs over seeds
             "model_parts": json.dumps(module.describe()),
             **{str(k): str(v) for k, v in (cfg.mlflow.get("tags") or {}).items()},
@@ -95,11 +144,13 @@ def train(cfg: DictConfig) -> dict[str, float]:
     )
     if not resume:
         logger.log_hyperparams(_flat_params(cfg))
-    run_id_file.write_text(logger.run_id + "\n")
+    update_run_file(run_file, run_id=logger.run_id, experiment=cfg.experiment.name,
+                    seed=int(cfg.seed), started=_now())  # fmt: skip
+    callbacks = training_callbacks(cfg, checkpoint_dir)
     trainer = L.Trainer(
         **OmegaConf.to_container(cfg.trainer, resolve=True),
         logger=logger,
-        callbacks=training_callbacks(cfg, checkpoint_dir),
+        callbacks=callbacks,
         fast_dev_run=bool(cfg.fast_dev_run),
         default_root_dir=str(checkpoint_dir),
     )
@@ -107,10 +158,39 @@ def train(cfg: DictConfig) -> dict[str, float]:
         # The folder holds the run id written above (and, resuming, the checkpoints): expected.
         warnings.filterwarnings("ignore", message=".*Checkpoint directory .* exists and is not")
         trainer.fit(module, datamodule=datamodule, ckpt_path=ckpt_path)
-    metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
-    write_json(
-        {"run_id": logger.run_id, "experiment": cfg.experiment.name, "metrics": metrics},
-        checkpoint_dir / "train_summary.json",
-    )
-    log.info("trained %s: %s", cfg.experiment.name, json.dumps(metrics))
-    return metrics
+    summary = {
+        "experiment": cfg.experiment.name,
+        "paper_model_id": str(cfg.experiment.paper_model_id),
+        "seed": int(cfg.seed),
+        "model_parts": module.describe(),
+        **training_summary(trainer, callbacks),
+    }
+    write_json(summary, checkpoint_dir / TRAINING_SUMMARY)
+    wall_s = round(time.perf_counter() - started, 1)
+    update_run_file(run_file, finished=_now(), train_wall_s=wall_s, resumed=bool(resume))
+    log.info("trained %s seed %s in %.0f s: %s", cfg.experiment.name, cfg.seed, wall_s,
+             json.dumps({k: v for k, v in summary.items() if k != "history"}))  # fmt: skip
+    return {**summary, "train_wall_s": wall_s}
+
+
+def training_summary(trainer: L.Trainer, callbacks: list[L.Callback]) -> dict[str, Any]:
+    """What a run was given and got (deterministic for a seeded run): epochs, sequences, the
+    best epoch and its validation loss, the cap, the loss history."""
+    best = next(c for c in callbacks if isinstance(c, ModelCheckpoint))
+    history = next(c for c in callbacks if isinstance(c, EpochHistory)).epochs
+    val = [row.get("val_loss", float("inf")) for row in history]
+    best_epoch = int(history[int(np.argmin(val))]["epoch"]) if history else None
+    score = best.best_model_score
+    return {
+        "epochs": len(history),
+        "max_epochs": int(trainer.max_epochs or 0),
+        "sequences": sequences_seen(trainer),
+        "best_epoch": best_epoch,
+        "best_val_loss": None if score is None else float(score),
+        "stopped_early": bool(trainer.should_stop and len(history) < (trainer.max_epochs or 0)),
+        "history": history,
+    }
+
+
+def _now() -> str:
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
