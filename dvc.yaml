@@ -141,35 +141,6 @@ stages:
     - data/${world}/annotated
     outs:
     - data/${world}/samples
-  train:
-    matrix:
-      experiment: ${experiments}
-      seed: ${seeds}
-    cmd: python src/train.py +experiment=${item.experiment} world=${world} seed=${item.seed}
-    deps:
-    - conf/train.yaml
-    - conf/experiment/${item.experiment}.yaml
-    - conf/model
-    - conf/world
-    - conf/size
-    - src/train.py
-    - src/semdrive/config.py
-    - src/semdrive/contracts.py
-    - src/semdrive/dataset
-    - src/semdrive/errors.py
-    - src/semdrive/experiment.py
-    - src/semdrive/io.py
-    - src/semdrive/layout.py
-    - src/semdrive/models
-    - src/semdrive/perception
-    - src/semdrive/recording
-    - src/semdrive/training
-    - data/${world}/shards
-    - data/${world}/samples
-    - data/${world}/segmentation
-    - data/${world}/perception
-    outs:
-    - checkpoints/${world}/${item.experiment}/seed${item.seed}
   clusters:
     cmd: semdrive clusters world=${world}
     deps:
@@ -192,17 +163,22 @@ stages:
     - data/${world}/samples
     outs:
     - data/${world}/evaluation/drivelet_clusters.json
-  evaluate:
+  fit:
+    # every seed of one experiment trained and then evaluated, in one process per core
     matrix:
       experiment: ${experiments}
-      seed: ${seeds}
-    cmd: python src/evaluate.py +experiment=${item.experiment} world=${world} seed=${item.seed}
+    cmd: semdrive fit experiment_name=${item.experiment} world=${world}
+    params:
+    - seeds
     deps:
+    - conf/fit.yaml
     - conf/train.yaml
     - conf/evaluate.yaml
+    - conf/experiment/${item.experiment}.yaml
+    - conf/model
     - conf/world
     - conf/size
-    - src/evaluate.py
+    - src/semdrive/cli.py
     - src/semdrive/config.py
     - src/semdrive/contracts.py
     - src/semdrive/dataset
@@ -217,14 +193,13 @@ stages:
     - src/semdrive/training
     - data/${world}/shards
     - data/${world}/samples
+    - data/${world}/segmentation
+    - data/${world}/perception
     - data/${world}/evaluation/drivelet_clusters.json
-    - checkpoints/${world}/${item.experiment}/seed${item.seed}
     outs:
-    - data/${world}/evaluation/${item.experiment}/seed${item.seed}/predictions.parquet
-    - data/${world}/evaluation/${item.experiment}/seed${item.seed}/evaluation.json:
-        cache: false
-    metrics:
-    - data/${world}/evaluation/${item.experiment}/seed${item.seed}/metrics.json:
+    - checkpoints/${world}/${item.experiment}
+    - data/${world}/evaluation/${item.experiment}
+    - data/${world}/runs/${item.experiment}:
         cache: false
   baseline:
     foreach:
@@ -250,7 +225,8 @@ stages:
       - data/${world}/evaluation/drivelet_clusters.json
       outs:
       - data/${world}/evaluation/${key}/predictions.parquet
-      - data/${world}/evaluation/${key}/evaluation.json:
+      - data/${world}/evaluation/${key}/training.json
+      - data/${world}/runs/${key}.json:
           cache: false
       metrics:
       - data/${world}/evaluation/${key}/metrics.json:
@@ -291,7 +267,7 @@ stages:
     - data/${world}/shards
     - data/${world}/perception
     - data/${world}/segmentation
-    - checkpoints/${world}/${item.experiment}/seed${drive_seed}
+    - checkpoints/${world}/${item.experiment}
     outs:
     - data/${world}/drive/${item.experiment}/steps.parquet
     - data/${world}/drive/${item.experiment}/events.parquet
@@ -363,6 +339,8 @@ stages:
     - data/${world}/evaluation/drivelet_clusters.json
     outs:
     - data/${world}/ablation
+    - data/${world}/runs/ablation:
+        cache: false
   report:
     cmd: semdrive report world=${world} chapter=${report_chapter}
     deps:

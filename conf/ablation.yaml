@@ -9,5 +9,7 @@ data_dir: data/${world.name}
 experiment: semantic_only    # the semantic map vector alone: no camera or render overlaps it
 training_size: ${world.name}
 out_dir: ${data_dir}/ablation
+runs_dir: ${data_dir}/runs/ablation   # the runs' MLflow ids and times (not cached by DVC)
+workers: 2                   # runs in parallel processes (as `semdrive fit`)
 overrides: ${world.pipeline.ablation_overrides}   # training (and evaluation) of every run
 evaluate_overrides: []       # evaluation only (conf/evaluate.yaml keys)

@@ -17,6 +17,7 @@ train_every_n_frames: ${world.pipeline.every_n_frames.train}
 max_train_samples: null            # null = all of them
 test_every_n_frames: ${world.pipeline.every_n_frames.test}
 out_dir: ${data_dir}/evaluation/${name}
+run_file: ${data_dir}/runs/${name}.json   # the MLflow run id and times (not cached by DVC)
 gbm:                               # HistGradientBoostingRegressor, one per (horizon, signal)
   max_iter: 300
   learning_rate: 0.1

@@ -3,7 +3,7 @@ real model output)."""
 
 from __future__ import annotations
 
-from types import SimpleNamespace
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -17,6 +17,7 @@ from semdrive.evaluation.metrics import (
     human_likeness,
     tolerance_bands,
 )
+from semdrive.evaluation.report import EvaluatedRun
 
 MEAN, STD = np.array([0.0, 30.0]), np.array([60.0, 25.0])
 
@@ -135,33 +136,27 @@ def test_gradient_boosting_driver_learns_a_function_of_the_map_vector() -> None:
     assert (error < 0.1 * spread).all()  # explains over 90 % of every target's variance
 
 
-def _run(run_id: str, metrics: dict[str, float], **tags: str) -> SimpleNamespace:
-    """What the report reads of an MLflow run."""
-    return SimpleNamespace(
-        info=SimpleNamespace(run_id=run_id),
-        data=SimpleNamespace(metrics=metrics, tags={"paper_model_id": "1", **tags}, params={}),
-    )
+def _run(name: str, seed: int, metrics: dict[str, float], parts: dict) -> EvaluatedRun:
+    """What the report reads of one evaluated seed (metrics.json and training.json)."""
+    training = {"seed": seed, "paper_model_id": "1", "model_parts": parts}
+    return EvaluatedRun(name, str(seed), metrics, training, Path(f"{name}/seed{seed}"))
 
 
 def test_table_two_reports_the_mean_and_spread_over_seeds() -> None:
     from semdrive.evaluation.report import _markdown, results_table
 
+    parts = {"camera": True, "render": "here", "human_like": False}
     seeds = [
-        _run(
-            f"r{s}",
-            {"test/S/A_delta_deg2": v, "test/S/H_percent": 40.0},
-            seed=str(s),
-            model_parts='{"camera": true, "render": "here", "human_like": false}',
-        )
+        _run("camera", s, {"test/S/A_delta_deg2": v, "test/S/H_percent": 40.0}, parts)
         for s, v in enumerate([10.0, 12.0, 14.0])
     ]
-    single = [_run("g", {"test/S/A_delta_deg2": 9.0}, model_parts='{"semantic_map": true}')]
+    single = [_run("gbm_semantic", 0, {"test/S/A_delta_deg2": 9.0}, {"semantic_map": True})]
     table = results_table({"camera": seeds, "gbm_semantic": single, "render": []})
     rows = table.set_index("Model")
     assert list(rows.index) == ["camera", "gbm_semantic"]  # no runs: left out
     assert rows.at["camera", "S A_δ ↓"] == pytest.approx(12.0)
     assert rows.at["camera", "S A_δ ↓ ±"] == pytest.approx(2.0)  # sample std over 3 seeds
-    assert rows.at["camera", "Seeds"] == 3 and rows.at["camera", "MLflow run"] == "r0 r1 r2"
+    assert rows.at["camera", "Seeds"] == 3
     assert pd.isna(rows.at["gbm_semantic", "S A_δ ↓ ±"])  # one seed: no spread
     assert rows.at["gbm_semantic", "SemMap"] == "✓" and rows.at["gbm_semantic", "Camera"] == ""
     assert rows.at["camera", "Camera"] == "✓" and rows.at["camera", "Render"] == "H"

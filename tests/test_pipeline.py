@@ -15,7 +15,7 @@ from hydra import compose, initialize_config_dir
 from semdrive.config import conf_dir, load_config, to_dict
 from semdrive.dataset.index import samples_stage
 from semdrive.dataset.shards import shards_stage
-from semdrive.experiment import RUN_ID_FILE
+from semdrive.experiment import read_run_id
 from semdrive.maps.stages import annotate_recordings, match_recordings
 from semdrive.perception.cache import perception_stage
 from semdrive.perception.segmentation import SegmentationNet, save_checkpoint
@@ -73,6 +73,7 @@ def _train_cfg(data_dir: Path, tmp_path: Path, experiment: str, *overrides: str)
                 "data.num_workers=0",
                 f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
                 f"checkpoint_dir={tmp_path / experiment}",
+                f"run_file={tmp_path / 'runs' / experiment}.json",
                 "trainer.limit_val_batches=2",
                 *overrides,
             ],
@@ -86,18 +87,28 @@ def test_train_logs_an_mlflow_run_and_resumes(
 ) -> None:
     from semdrive.training.run import train
 
-    metrics = train(_train_cfg(tiny_shards, tmp_path, experiment))
-    assert metrics["val/mse_speed_kmh2"] >= 0
-    summary = json.loads((tmp_path / experiment / "train_summary.json").read_text())
+    summary = train(_train_cfg(tiny_shards, tmp_path, experiment))
+    assert summary["epochs"] == 1 and summary["sequences"] == 4 * 2  # tiny: 4 batches of 2
+    assert summary["best_epoch"] == 0 and summary["best_val_loss"] > 0
+    run_file = tmp_path / "runs" / f"{experiment}.json"
+    run_id = read_run_id(run_file)
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
-    run = mlflow.get_run(summary["run_id"])
+    run = mlflow.get_run(run_id)
     assert run.data.tags["experiment"] == experiment
     assert run.data.params["size.name"] == "tiny"
-    assert (tmp_path / experiment / "last.ckpt").is_file()
+    # the best and the last checkpoint, nothing else; the run's id and times apart
+    assert sorted(p.name for p in (tmp_path / experiment).glob("*.ckpt")) == [
+        "best.ckpt", "last.ckpt"
+    ]  # fmt: skip
+    written = json.loads((tmp_path / experiment / "training.json").read_text())
+    assert written["history"] == summary["history"] and "run_id" not in written
     # a second call with ckpt_path=last continues the same run for one more epoch
-    train(_train_cfg(tiny_shards, tmp_path, experiment, "ckpt_path=last", "trainer.max_epochs=2"))
-    again = json.loads((tmp_path / experiment / "train_summary.json").read_text())
-    assert again["run_id"] == summary["run_id"]
+    again = train(
+        _train_cfg(tiny_shards, tmp_path, experiment, "ckpt_path=last", "trainer.max_epochs=2")
+    )
+    assert read_run_id(run_file) == run_id
+    assert again["epochs"] == 2 and [h["epoch"] for h in again["history"]] == [0, 1]
+    assert again["sequences"] == 2 * 4 * 2
 
 
 def test_unknown_or_missing_experiment_lists_the_valid_names(tiny_shards: Path, tmp_path) -> None:
@@ -122,15 +133,15 @@ def test_every_experiment_runs_one_fast_dev_run_batch(
 ) -> None:
     from semdrive.training.run import train
 
-    metrics = train(_train_cfg(tiny_shards, tmp_path, experiment, "fast_dev_run=true"))
-    assert metrics and all(v == v for v in metrics.values())  # ran, and nothing is NaN
+    summary = train(_train_cfg(tiny_shards, tmp_path, experiment, "fast_dev_run=true"))
+    assert summary["sequences"] == 2  # one batch of 2 ran
+    assert all(v == v for row in summary["history"] for v in row.values())  # nothing is NaN
 
 
 @pytest.fixture(scope="module")
 def evaluated(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
     """camera and attention trained, the drivelet clusters fitted, both models evaluated."""
-    from semdrive.evaluation.run import evaluate, fit_clusters
-    from semdrive.training.run import train
+    from semdrive.evaluation.run import fit_clusters
 
     tmp = tmp_path_factory.mktemp("evaluated")
     clusters = tmp / "clusters.json"
@@ -140,19 +151,32 @@ def evaluated(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> di
             ["world=tiny", f"data_dir={tiny_shards}", f"out_file={clusters}"],
         )
     )
-    metrics = {}
-    for experiment in ("camera", "attention"):
-        train(_train_cfg(tiny_shards, tmp, experiment))
-        cfg = _train_cfg(tiny_shards, tmp, experiment)  # the same overrides, evaluate.yaml
-        overrides = [
-            *[f"{k}={v}" for k, v in {
-                "+experiment": experiment, "world": "tiny", "data_dir": tiny_shards,
-                "data.num_workers": 0, "mlflow.tracking_uri": cfg.mlflow.tracking_uri,
-                "checkpoint_dir": tmp / experiment,
-                "evaluation.clusters": clusters, "evaluation.out_dir": tmp / "eval" / experiment,
-            }.items()]
-        ]  # fmt: skip
-        metrics[experiment] = evaluate(load_config("evaluate", overrides))
+    from semdrive.evaluation.fit import fit_experiment
+
+    tracking_uri = f"sqlite:///{tmp / 'mlflow.db'}"
+    common = [
+        f"data_dir={tiny_shards}", "data.num_workers=0", f"mlflow.tracking_uri={tracking_uri}",
+        f"checkpoint_dir={tmp}/checkpoints/${{experiment.name}}/seed${{seed}}",
+        f"run_file={tmp}/runs/${{experiment.name}}/seed${{seed}}.json",
+        "trainer.limit_val_batches=2",
+    ]  # fmt: skip
+    evaluation = [
+        f"evaluation.clusters={clusters}",
+        f"evaluation.out_dir={tmp}/eval/${{experiment.name}}/seed${{seed}}",
+    ]
+    metrics, fitted = {}, {}
+    # camera: two seeds in two worker processes; attention: one seed, in this process
+    for experiment, seeds, workers in (("camera", "[0,1]", 2), ("attention", "[0]", 1)):
+        fitted[experiment] = fit_experiment(
+            load_config(
+                "fit",
+                [f"experiment_name={experiment}", "world=tiny", f"seeds={seeds}",
+                 f"workers={workers}", f"overrides={json.dumps(common)}",
+                 f"evaluate_overrides={json.dumps(evaluation)}"],
+                resolve=False,  # as `semdrive fit`: the runs' configs resolve the overrides
+            )
+        )  # fmt: skip
+        metrics[experiment] = fitted[experiment]["seed0"]["metrics"]
     from semdrive.evaluation.baseline import run_baseline  # the non-neural row
 
     for name, can_speed in (("gbm_semantic", False), ("gbm_semantic_can", True)):
@@ -166,7 +190,8 @@ def evaluated(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> di
                     f"can_speed={can_speed}",
                     f"out_dir={tmp / 'eval' / name}",
                     f"evaluation.clusters={clusters}",
-                    f"mlflow.tracking_uri={cfg.mlflow.tracking_uri}",
+                    f"mlflow.tracking_uri={tracking_uri}",
+                    f"run_file={tmp / 'runs' / name}.json",
                     "train_every_n_frames=1",
                     "gbm.max_iter=20",
                     "gbm.early_stopping=false",
@@ -176,8 +201,9 @@ def evaluated(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> di
     return {
         "dir": tmp,
         "metrics": metrics,
+        "fitted": fitted,
         "clusters": info,
-        "tracking_uri": cfg.mlflow.tracking_uri,
+        "tracking_uri": tracking_uri,
     }
 
 
@@ -188,7 +214,9 @@ def test_evaluate_scores_subsets_and_logs_them_to_the_training_run(
     stats = json.loads((tiny_shards / "shards" / "stats.json").read_text())
     assert evaluated["clusters"]["drivelets"] > 4
     for experiment, metrics in evaluated["metrics"].items():
-        table = pd.read_parquet(evaluated["dir"] / "eval" / experiment / "predictions.parquet")
+        folder = evaluated["dir"] / "eval" / experiment
+        folder = folder if experiment.startswith("gbm_") else folder / "seed0"
+        table = pd.read_parquet(folder / "predictions.parquet")
         # one sample in two of the test split, every subset counted from the table
         assert (
             len(table)
@@ -202,12 +230,16 @@ def test_evaluate_scores_subsets_and_logs_them_to_the_training_run(
         )
         assert 0 <= metrics["S"]["H_percent"] <= 100
         assert (table.filter(like="attention_").shape[1] == 19) == (experiment == "attention")
-        written = json.loads((evaluated["dir"] / "eval" / experiment / "metrics.json").read_text())
+        written = json.loads((folder / "metrics.json").read_text())
         assert written == json.loads(json.dumps(metrics))
-        info = json.loads((evaluated["dir"] / "eval" / experiment / "evaluation.json").read_text())
-        run_id = info["mlflow_run_id"]
+        name = experiment if experiment.startswith("gbm_") else f"{experiment}/seed0"
+        info = json.loads((evaluated["dir"] / "runs" / f"{name}.json").read_text())
+        run_id = info.get("mlflow_run_id") or info["evaluation"]["mlflow_run_id"]
         if not experiment.startswith("gbm_"):  # a network: into the run its training wrote
-            assert run_id == (evaluated["dir"] / experiment / RUN_ID_FILE).read_text().strip()
+            assert run_id == info["run_id"]
+            assert info["evaluation"]["checkpoint"].endswith("best.ckpt")
+            training = json.loads((folder / "training.json").read_text())
+            assert training["experiment"] == experiment and training["epochs"] == 1
         mlflow.set_tracking_uri(evaluated["tracking_uri"])
         logged = mlflow.get_run(run_id).data.metrics
         assert logged["test/S/A_v_kmh2"] == pytest.approx(metrics["S"]["A_v_kmh2"])
@@ -216,7 +248,7 @@ def test_evaluate_scores_subsets_and_logs_them_to_the_training_run(
 
 @pytest.mark.slow
 def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated: dict) -> None:
-    from semdrive.evaluation.report import build_report, latest_runs, learning_curves
+    from semdrive.evaluation.report import build_report, evaluated_runs, learning_curves
 
     out = evaluated["dir"] / "report"
     build_report(
@@ -228,7 +260,7 @@ def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated:
                 f"out_dir={out}",
                 f"evaluation_dir={evaluated['dir'] / 'eval'}",
                 f"clusters={evaluated['dir'] / 'clusters.json'}",
-                f"mlflow.tracking_uri={evaluated['tracking_uri']}",
+                f"runs_dir={evaluated['dir'] / 'runs'}",
             ],
         )
     )
@@ -237,14 +269,19 @@ def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated:
     assert list(table.Model) == [
         "camera", "attention", "gbm_semantic", "gbm_semantic_can", "constant (training mean)"
     ]  # fmt: skip
-    predictions = pd.read_parquet(evaluated["dir"] / "eval" / "camera" / "predictions.parquet")
+    predictions = pd.read_parquet(evaluated["dir"] / "eval/camera/seed0/predictions.parquet")
     mean_kmh = json.loads((evaluated["dir"] / "clusters.json").read_text())["mean"][1]
     constant = table.set_index("Model").loc["constant (training mean)"]
     assert constant["S A_v ↓"] == pytest.approx(
         ((predictions.human_speed_kmh_1s - mean_kmh) ** 2).mean(), rel=1e-6
     )
-    camera = table.set_index("Model").loc["camera"]
-    assert camera["S A_v ↓"] == pytest.approx(evaluated["metrics"]["camera"]["S"]["A_v_kmh2"])
+    camera = table.set_index("Model").loc["camera"]  # the mean and std of its two seeds
+    seeds = [
+        evaluated["fitted"]["camera"][s]["metrics"]["S"]["A_v_kmh2"] for s in ("seed0", "seed1")
+    ]
+    assert camera["Seeds"] == 2 and seeds[0] != seeds[1]
+    assert camera["S A_v ↓"] == pytest.approx(sum(seeds) / 2)
+    assert camera["S A_v ↓ ±"] == pytest.approx(abs(seeds[0] - seeds[1]) / 2**0.5)
     assert table.set_index("Model").loc["attention", "Attention"] == "✓"
     gbm = table.set_index("Model").loc["gbm_semantic"]  # parts from its run's tag
     assert gbm["SemMap"] == "✓" and not isinstance(gbm["Camera"], str)  # empty cell: NaN
@@ -254,9 +291,11 @@ def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated:
     # the attention model's traffic-light weight near and away from lights, per seed
     assert re.search(r"## Attention near traffic lights[\s\S]*\| attention \| (nan|-?\d)", markdown)
     # learning curves: loss per epoch against the sequences seen (tiny: 1 epoch x 4 x 2)
-    runs = latest_runs(evaluated["tracking_uri"], "semdrive", ["camera"], "tiny", "tiny")
-    curves = learning_curves(evaluated["tracking_uri"], runs)["camera"][0]  # its one seed
+    runs = evaluated_runs(evaluated["dir"] / "eval", ["camera"])
+    curves = learning_curves(runs)["camera"][0]  # its first seed
     assert curves["train"][0].tolist() == [8.0] and curves["val"][0].tolist() == [8.0]
+    # every model's budget, under the same rule
+    assert re.search(r"## Training budgets[\s\S]*\| camera +\| 2 +\| 1/1 ", markdown)
     assert all(v > 0 for split in ("train", "val") for v in curves[split][1])
     figures = ("tolerance_bands.png", "test_chapter.png", "attention_traffic_light.png")
     for figure in (*figures, "learning_curves.png"):
@@ -274,6 +313,7 @@ def test_ablation_ranks_the_six_feature_groups(tiny_shards: Path, evaluated: dic
         "trainer.limit_val_batches=1",
         f"mlflow.tracking_uri={evaluated['tracking_uri']}",
     ]
+    cfg.workers = 1  # the pool itself: the fit test
     cfg.evaluate_overrides = [
         f"evaluation.clusters={evaluated['dir']}/clusters.json",
     ]
@@ -291,24 +331,25 @@ def test_gradient_boosting_baseline_scores_the_test_split_like_a_model(
 ) -> None:
     out = evaluated["dir"] / "eval" / "gbm_semantic"
     table = pd.read_parquet(out / "predictions.parquet")
-    camera = pd.read_parquet(evaluated["dir"] / "eval" / "camera" / "predictions.parquet")
+    camera = pd.read_parquet(evaluated["dir"] / "eval/camera/seed0/predictions.parquet")
     # the same test samples as the networks, and the metrics recomputed from the table
     assert table[["route", "chapter", "frame"]].equals(camera[["route", "chapter", "frame"]])
     mse = ((table.pred_steering_deg_1s - table.human_steering_deg_1s) ** 2).mean()
     assert evaluated["metrics"]["gbm_semantic"]["S"]["A_delta_deg2"] == pytest.approx(mse)
-    run_id = json.loads((out / "evaluation.json").read_text())["mlflow_run_id"]
+    runs = evaluated["dir"] / "runs"
+    run_id = json.loads((runs / "gbm_semantic.json").read_text())["mlflow_run_id"]
     run = mlflow.MlflowClient(evaluated["tracking_uri"]).get_run(run_id)
     assert run.data.tags["experiment"] == "gbm_semantic" and run.data.tags["size"] == "tiny"
     assert run.data.metrics["test/S/A_delta_deg2"] == pytest.approx(mse)
     # the upper reference: one input more, the CAN speed at t
-    can = json.loads((out.parent / "gbm_semantic_can" / "evaluation.json").read_text())
+    can = json.loads((runs / "gbm_semantic_can.json").read_text())
     can_run = mlflow.MlflowClient(evaluated["tracking_uri"]).get_run(can["mlflow_run_id"])
     width = int(run.data.params["feature_width"])
     assert int(can_run.data.params["feature_width"]) == width + 1
     assert can_run.data.params["can_speed"] == "True" and run.data.params["can_speed"] == "False"
 
 
-def test_dvc_pipeline_trains_and_evaluates_every_experiment_for_every_seed() -> None:
+def test_dvc_pipeline_fits_every_experiment() -> None:
     """dvc.yaml's matrix stages follow params.yaml (the names `dvc repro` runs)."""
     import subprocess
 
@@ -321,8 +362,7 @@ def test_dvc_pipeline_trains_and_evaluates_every_experiment_for_every_seed() -> 
     )
     assert listed.returncode == 0, listed.stderr
     stages = set(listed.stdout.split())
-    for experiment in params["experiments"]:
-        for seed in params["seeds"]:
-            assert {f"train@{experiment}-{seed}", f"evaluate@{experiment}-{seed}"} <= stages
+    # one stage per experiment (its seeds inside: `params: [seeds]`)
+    assert {f"fit@{experiment}" for experiment in params["experiments"]} <= stages
     assert {"simulate", "clusters", "ablation", "report"} <= stages
     assert {"baseline@gbm_semantic", "baseline@gbm_semantic_can"} <= stages

@@ -124,6 +124,15 @@ def _clusters(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fit(args: argparse.Namespace) -> int:
+    from semdrive.evaluation.fit import fit_experiment
+
+    # the overrides stay unresolved: train.yaml and evaluate.yaml resolve them
+    results = fit_experiment(load_config("fit", args.overrides, resolve=False))
+    print(json.dumps({name: r["metrics"]["S"] for name, r in results.items()}))
+    return 0
+
+
 def _baseline(args: argparse.Namespace) -> int:
     from semdrive.evaluation.baseline import run_baseline
 
@@ -187,10 +196,11 @@ def build_parser() -> argparse.ArgumentParser:
         ("shards", _shards, "stage: WebDataset shards of sequence samples (conf/shards.yaml)"),
         ("samples", _samples, "stage: the shards' samples as arrays (conf/samples.yaml)"),
         ("clusters", _clusters, "stage: human drivelet clusters for H (conf/clusters.yaml)"),
+        ("fit", _fit, "stage: train and evaluate an experiment's seeds (conf/fit.yaml)"),
         ("ablation", _ablation, "stage: feature-group ablation (conf/ablation.yaml)"),
         ("baseline", _baseline, "stage: the non-neural gradient-boosting row (conf/baseline.yaml)"),
         ("drive", _drive, "stage: closed-loop drives of the test chapters (conf/drive.yaml)"),
-        ("report", _report, "stage: Table II and figures from MLflow (conf/report.yaml)"),
+        ("report", _report, "stage: Table II and figures (conf/report.yaml)"),
     ):
         stage = sub.add_parser(name, help=text)
         stage.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. data_dir=data/tiny")

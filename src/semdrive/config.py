@@ -23,7 +23,23 @@ def size_tag(size: str, world: str) -> str:
     return "" if str(size) == str(world) else f"-{size}"
 
 
-for _name, _resolver in (("contract", contracts.resolve), ("size_tag", size_tag)):
+def pipeline_param(key: str, params_file: str = "params.yaml") -> object:
+    """A value of the pipeline's ``params.yaml`` (in the working directory, the repository's
+    root where DVC runs the stages): the one definition of the seeds the stages share."""
+    path = Path(params_file)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"no {path.resolve()}: run from the repository's root or set {key}="
+        )
+    params = OmegaConf.load(path)
+    if key not in params:
+        raise ValueError(f"{path} has no {key!r}")
+    return OmegaConf.to_container(params, resolve=True)[key]
+
+
+for _name, _resolver in (
+    ("contract", contracts.resolve), ("size_tag", size_tag), ("params", pipeline_param),
+):  # fmt: skip
     if not OmegaConf.has_resolver(_name):
         OmegaConf.register_new_resolver(_name, _resolver)
 

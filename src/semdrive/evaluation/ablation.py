@@ -11,15 +11,13 @@ test MSE grows without it; the ranking orders the groups by that growth, largest
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig
 
-from semdrive.config import load_config
+from semdrive.evaluation.fit import RunJob, run_jobs, with_threads
 from semdrive.io import write_json
-from semdrive.training.run import train
 
 log = logging.getLogger(__name__)
 GROUPS = (1, 2, 3, 4, 5, 6)
@@ -33,30 +31,24 @@ GROUP_NAMES = {
 }
 
 
-def _run(
-    cfg: DictConfig, dropped: int | None, overrides: Sequence[str], evaluate: Sequence[str]
-) -> dict[str, Any]:
-    from semdrive.evaluation import run
-
+def _job(cfg: DictConfig, dropped: int | None) -> RunJob:
+    """One ablation run: ``cfg.experiment`` without group ``dropped`` (``None``: with all)."""
     name = "all" if dropped is None else f"drop_{dropped}"
     run_dir = Path(cfg.out_dir) / name
-    common = [
+    overrides = (
         f"+experiment={cfg.experiment}",
         f"world={cfg.world.name}",
         f"size={cfg.training_size}",
         f"data_dir={cfg.data_dir}",
         f"checkpoint_dir={run_dir}/checkpoint",
+        f"run_file={cfg.runs_dir}/{name}.json",
         f"data.drop_feature_groups=[{'' if dropped is None else dropped}]",
         f"mlflow.run_name=ablation_{name}",
         f"+mlflow.tags.ablation_dropped_group={'none' if dropped is None else dropped}",
-        *overrides,
-    ]
-    train(load_config("train", common))
-    evaluation = load_config(
-        "evaluate", [*common, f"evaluation.out_dir={run_dir}/evaluation", *evaluate]
-    )  # fmt: skip
-    metrics = run.evaluate(evaluation)
-    return {"S": metrics["S"], "dropped_group": dropped}
+        *(cfg.get("overrides") or []),
+    )
+    evaluate = (f"evaluation.out_dir={run_dir}/evaluation", *(cfg.get("evaluate_overrides") or []))
+    return RunJob(name, overrides, evaluate)
 
 
 def rank_groups(results: dict[str, dict[str, Any]], metric: str) -> list[dict[str, Any]]:
@@ -77,11 +69,13 @@ def rank_groups(results: dict[str, dict[str, Any]], metric: str) -> list[dict[st
 
 def run_ablation(cfg: DictConfig) -> dict[str, Any]:
     """Train and score the ablation runs; write ``<out_dir>/ablation.json``."""
-    overrides = list(cfg.get("overrides") or [])
-    evaluate = list(cfg.get("evaluate_overrides") or [])
-    results = {"all": _run(cfg, None, overrides, evaluate)}
-    for group in GROUPS:
-        results[f"drop_{group}"] = _run(cfg, group, overrides, evaluate)
+    jobs = [_job(cfg, dropped) for dropped in (None, *GROUPS)]
+    workers = int(cfg.workers)
+    runs = run_jobs(with_threads(jobs, workers), workers)
+    results = {
+        name: {"S": run["metrics"]["S"], "dropped_group": None if name == "all" else int(name[5:])}
+        for name, run in runs.items()
+    }
     summary = {
         "experiment": cfg.experiment,
         "runs": results,

@@ -136,16 +136,21 @@ def run_baseline(cfg: DictConfig) -> dict[str, dict[str, float]]:
     with atomic_dir(cfg.out_dir) as tmp:
         table.to_parquet(tmp / "predictions.parquet", index=False)
         write_json(metrics, tmp / "metrics.json")
-        write_json(
-            {
-                "experiment": str(cfg.name),
-                "mlflow_run_id": run_id,
-                "train_samples": len(x),
-                "test_samples": len(table),
-                "fit_seconds": round(fitted - started, 1),
-                "config": OmegaConf.to_container(cfg, resolve=True),
-            },
-            tmp / "evaluation.json",
-        )
+        write_json(  # what the report's row shows of the model (as a network's training.json)
+            {"experiment": str(cfg.name), "paper_model_id": "-", "model_parts": MODEL_PARTS,
+             "seed": int(gbm.get("random_state", 0)), "train_samples": len(x)},
+            tmp / "training.json",
+        )  # fmt: skip
+    write_json(
+        {
+            "experiment": str(cfg.name),
+            "mlflow_run_id": run_id,
+            "train_samples": len(x),
+            "test_samples": len(table),
+            "fit_seconds": round(fitted - started, 1),
+            "config": OmegaConf.to_container(cfg, resolve=True),
+        },
+        cfg.run_file,
+    )
     log.info("baseline %s: %s", cfg.name, json.dumps(metrics.get("S", {})))
     return metrics

@@ -1,12 +1,14 @@
-"""The ``report`` stage: the paper's Table II and figures, rebuilt from the MLflow runs.
+"""The ``report`` stage: the paper's Table II and figures, rebuilt from the stages' files.
 
-The table takes, per experiment, the newest MLflow run of this data folder and size that
-carries test metrics (ablation runs excluded), and lays them out as Table II: the model's
-parts, then A_delta, A_v and H on S and A_delta, A_v on A, B, C. It is written as Markdown
-and CSV with the sample count of every subset. The figures read the evaluate stage's
-prediction tables: the tolerance bands near crosswalks, lights and yield signs (Figure 5),
-predicted against human speed and steering over one test chapter, and the attention weights
-while approaching a traffic light.
+The table takes, per experiment, the evaluate stage's metrics of each seed
+(``<evaluation_dir>/<experiment>/seed<k>/metrics.json``, beside the evaluated run's
+``training.json``; DVC-tracked, so a restored or partial ``dvc repro`` rebuilds it; MLflow is
+the comparison UI, not the source) and lays them out as Table II: the model's parts, then
+A_delta, A_v and H on S and A_delta, A_v on A, B, C, and each model's training budget. It
+is written as Markdown and CSV with the sample count of every subset. The figures read the
+evaluate stage's prediction tables: the tolerance bands near crosswalks, lights and yield
+signs (Figure 5), predicted against human speed and steering over one test chapter, and the
+attention weights while approaching a traffic light.
 """
 
 from __future__ import annotations
@@ -21,12 +23,12 @@ from typing import Any
 import matplotlib.pyplot as plt  # headless: matplotlib picks the Agg backend itself
 import numpy as np
 import pandas as pd
-from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
+from semdrive.config import size_tag
 from semdrive.evaluation.closed_loop_report import write_closed_loop
 from semdrive.evaluation.drivelets import DriveletClusters, drivelet_columns
-from semdrive.evaluation.metrics import SITUATIONS, evaluation_metrics
+from semdrive.evaluation.metrics import SITUATIONS, evaluation_metrics, flat_metrics
 from semdrive.io import atomic_path, write_csv
 
 log = logging.getLogger(__name__)
@@ -46,10 +48,10 @@ METRIC_COLUMNS = [
 PART_COLUMNS = ("Camera", "Render", "SemMap", "SegMask", "Attention", "Hu-like")
 
 
-def model_parts(tag: str | None) -> dict[str, str]:
-    """Table II's part columns from a run's ``model_parts`` tag (what the trained module
-    declared: ``ImitationModule.describe``); empty cells without one."""
-    parts = json.loads(tag) if tag else {}
+def model_parts(parts: dict[str, Any] | None) -> dict[str, str]:
+    """Table II's part columns from a run's ``model_parts`` (what the trained module
+    declared: ``ImitationModule.describe``); empty cells without them."""
+    parts = parts or {}
     check = {
         "Camera": "camera", "SemMap": "semantic_map", "SegMask": "segmentation_masks",
         "Attention": "attention", "Hu-like": "human_like",
@@ -59,51 +61,63 @@ def model_parts(tag: str | None) -> dict[str, str]:
     return {column: columns[column] for column in PART_COLUMNS}
 
 
-def latest_runs(
-    tracking_uri: str, experiment_name: str, experiments: Sequence[str], world: str, size: str
-) -> dict[str, Any]:
-    """The newest evaluated MLflow run of a world and training size per experiment name and
-    seed (``tags.seed``): a list per experiment, one run per seed, empty where there is none."""
-    client = MlflowClient(tracking_uri=tracking_uri)
-    mlflow_experiment = client.get_experiment_by_name(experiment_name)
-    if mlflow_experiment is None:
-        raise ValueError(f"no MLflow experiment {experiment_name!r} at {tracking_uri}: train first")
-    runs = client.search_runs(
-        [mlflow_experiment.experiment_id],
-        filter_string=f"tags.size = '{size}' and tags.world = '{world}'",
-        order_by=["attributes.start_time DESC"],
-        max_results=5000,
-    )
-    out: dict[str, dict[str, Any]] = {name: {} for name in experiments}
-    for run in runs:  # newest first
-        name = run.data.tags.get("experiment")
-        seed = run.data.tags.get("seed", "")
-        evaluated = "test/S/A_v_kmh2" in run.data.metrics
-        ablation = "ablation_dropped_group" in run.data.tags
-        if name in out and evaluated and not ablation and seed not in out[name]:
-            out[name][seed] = run
-    return {name: [by_seed[k] for k in sorted(by_seed)] for name, by_seed in out.items()}
+@dataclass(frozen=True)
+class EvaluatedRun:
+    """One evaluated model (one seed): its test metrics (MLflow-style flat keys), what its
+    training was given and got (``training.json``), and its wall times where recorded."""
+
+    name: str
+    seed: str
+    metrics: dict[str, float]
+    training: dict[str, Any]
+    folder: Path
 
 
-def _mean_std(runs: Sequence[Any], key: str) -> tuple[float | None, float | None]:
-    values = [r.data.metrics[key] for r in runs if key in r.data.metrics]
+def evaluated_runs(
+    evaluation_dir: Path, experiments: Sequence[str], folder_suffix: str = ""
+) -> dict[str, list[EvaluatedRun]]:
+    """Per experiment, its evaluated seeds (``<name><suffix>/seed<k>/metrics.json``), or the
+    one run of a folder holding ``metrics.json`` itself (the baselines); empty where none."""
+    out: dict[str, list[EvaluatedRun]] = {}
+    for name in experiments:
+        folder = evaluation_dir / f"{name}{folder_suffix}"
+        if not (folder / "metrics.json").is_file() and not folder.is_dir():
+            folder = evaluation_dir / name  # the baselines have no size suffix
+        runs = [folder] if (folder / "metrics.json").is_file() else sorted(
+            (p for p in folder.glob("seed*") if (p / "metrics.json").is_file()),
+            key=lambda p: int(p.name[4:]) if p.name[4:].isdigit() else 0,
+        )  # fmt: skip
+        out[name] = [_read_run(name, run) for run in runs]
+    return out
+
+
+def _read_run(name: str, folder: Path) -> EvaluatedRun:
+    metrics = flat_metrics(json.loads((folder / "metrics.json").read_text()))
+    training_file = folder / "training.json"
+    training = json.loads(training_file.read_text()) if training_file.is_file() else {}
+    seed = str(training.get("seed", folder.name.removeprefix("seed")))
+    return EvaluatedRun(name, seed, metrics, training, folder)
+
+
+def _mean_std(runs: Sequence[EvaluatedRun], key: str) -> tuple[float | None, float | None]:
+    values = [r.metrics[key] for r in runs if key in r.metrics]
     if not values:
         return None, None
     std = float(np.std(values, ddof=1)) if len(values) > 1 else None
     return float(np.mean(values)), std
 
 
-def results_table(runs: dict[str, Sequence[Any]]) -> pd.DataFrame:
+def results_table(runs: dict[str, Sequence[EvaluatedRun]]) -> pd.DataFrame:
     """One row per experiment: the mean over its seeds' runs, and ``<column> ±`` the
     standard deviation across them (empty with one seed)."""
     rows = []
     for name, seed_runs in runs.items():
         if not seed_runs:
-            log.warning("no evaluated MLflow run for %s: left out of the table", name)
+            log.warning("no evaluated run of %s: left out of the table", name)
             continue
-        run = seed_runs[0]
-        cfg_id = run.data.tags.get("paper_model_id", "")
-        parts = model_parts(run.data.tags.get("model_parts"))
+        training = seed_runs[0].training
+        cfg_id = str(training.get("paper_model_id", ""))
+        parts = model_parts(training.get("model_parts"))
         row: dict[str, Any] = {"Model": name, "Paper id": cfg_id, **parts, "Seeds": len(seed_runs)}
         columns = [(f"test/{subset}/{metric}", header) for subset, metric, header in METRIC_COLUMNS]
         columns += [
@@ -112,9 +126,50 @@ def results_table(runs: dict[str, Sequence[Any]]) -> pd.DataFrame:
         ]
         for key, header in columns:
             row[header], row[f"{header} ±"] = _mean_std(seed_runs, key)
-        row["MLflow run"] = " ".join(r.info.run_id for r in seed_runs)
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def budget_rows(
+    runs: dict[str, Sequence[EvaluatedRun]], runs_dir: Path | None
+) -> list[dict[str, Any]]:
+    """Each trained model's budget: epochs run of the cap, the best epoch, training sequences
+    and the training's wall time (from the uncached run files, where there are some)."""
+    rows = []
+    for name, seed_runs in runs.items():
+        trained = [r for r in seed_runs if "epochs" in r.training]
+        if not trained:
+            continue
+        walls = []
+        for run in trained:
+            run_file = None if runs_dir is None else runs_dir / name / f"seed{run.seed}.json"
+            if run_file is not None and run_file.is_file():
+                walls.append(json.loads(run_file.read_text()).get("train_wall_s"))
+        walls = [w for w in walls if w is not None]
+        rows.append({
+            "model": name,
+            "seeds": len(trained),
+            "epochs": "/".join(str(r.training["epochs"]) for r in trained),
+            "cap": "/".join(str(r.training["max_epochs"]) for r in trained),
+            "best epoch": "/".join(str(r.training["best_epoch"]) for r in trained),
+            "sequences per seed": int(np.mean([r.training["sequences"] for r in trained])),
+            "training wall s per seed": round(float(np.mean(walls))) if walls else None,
+        })  # fmt: skip
+    return rows
+
+
+def _budget_markdown(rows: list[dict[str, Any]]) -> str:
+    if not rows:
+        return ""
+    table = pd.DataFrame(rows).astype(object).where(lambda f: f.notna(), "")
+    return (
+        "\n\n## Training budgets\n\nEvery network trains under the same rule (conf/size/: "
+        "the same epoch cap and batches per epoch, the learning-rate schedule spread over "
+        "that cap); the evaluated checkpoint is the epoch with the lowest validation loss. "
+        "Epochs and best epoch per seed (0-based); wall time on this run's machine.\n\n"
+        + table.to_markdown(index=False, disable_numparse=True)
+        + "\n"
+    )
 
 
 @dataclass(frozen=True)
@@ -218,7 +273,6 @@ def constant_baseline_row(predictions: pd.DataFrame, clusters_file: Path) -> dic
         row[header] = metrics.get(subset, {}).get(metric)
     for situation in SITUATIONS:
         row[f"{situation} within 1 m/s %"] = metrics[situation]["speed_within_1mps_percent"]
-    row["MLflow run"] = ""
     return row
 
 
@@ -235,7 +289,7 @@ def _cell(column: str, value: object) -> object:
 
 def _markdown(table: pd.DataFrame, counts: dict[str, int], title: str) -> str:
     spreads = [c for c in table.columns if c.endswith(" ±")]
-    shown = table.drop(columns=["MLflow run", *spreads]).astype(object)
+    shown = table.drop(columns=spreads).astype(object)
     for column in shown.columns:
         cells = [_cell(column, v) for v in shown[column]]
         if f"{column} ±" in table:  # mean ± std across seeds
@@ -412,23 +466,23 @@ def _traffic_light_markdown(rows: Sequence[dict[str, Any]]) -> str:
 
 
 def learning_curves(
-    tracking_uri: str, runs: dict[str, Sequence[Any]]
+    runs: dict[str, Sequence[EvaluatedRun]],
 ) -> dict[str, list[dict[str, tuple[np.ndarray, np.ndarray]]]]:
-    """Per model and seed: train and validation loss (the epoch means logged by Lightning)
-    against the training sequences seen (optimiser steps x batch size), from MLflow."""
-    client = MlflowClient(tracking_uri=tracking_uri)
+    """Per model and seed: train and validation loss (epoch means) against the training
+    sequences seen, from the runs' ``training.json``."""
     curves: dict[str, list[dict[str, tuple[np.ndarray, np.ndarray]]]] = {}
     for name, seed_runs in runs.items():
         for run in seed_runs:
-            batch = int(run.data.params.get("size.batch_size", 1))
+            history = run.training.get("history") or []
+            if not history:
+                continue
             by_split = {}
-            for split, key in (("train", "train/loss_epoch"), ("val", "val/loss")):
-                history = client.get_metric_history(run.info.run_id, key)
-                history = sorted(history, key=lambda m: m.step)
-                steps = np.asarray([m.step for m in history], dtype=float)
-                # Lightning logs an epoch's mean at the index of its last step (0-based)
-                values = np.asarray([m.value for m in history])
-                by_split[split] = ((steps + 1) * batch, values)
+            for split in ("train", "val"):
+                rows = [h for h in history if f"{split}_loss" in h]
+                by_split[split] = (
+                    np.asarray([h["sequences"] for h in rows], dtype=float),
+                    np.asarray([h[f"{split}_loss"] for h in rows], dtype=float),
+                )
             curves.setdefault(name, []).append(by_split)
     return curves
 
@@ -478,10 +532,8 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     experiments = list(cfg.experiments)
-    runs = latest_runs(
-        cfg.mlflow.tracking_uri, cfg.mlflow.experiment_name, experiments,
-        str(cfg.world.name), str(cfg.training_size),
-    )  # fmt: skip
+    suffix = size_tag(str(cfg.training_size), str(cfg.world.name))
+    runs = evaluated_runs(Path(cfg.evaluation_dir), experiments, suffix)
     table = results_table(runs)
     if table.empty:
         raise ValueError("no evaluated runs to report: run the evaluate stage first")
@@ -506,6 +558,7 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
     ]
     markdown += _traffic_light_markdown(lights)
     markdown += ablation_markdown(Path(cfg.ablation_file))
+    markdown += _budget_markdown(budget_rows(runs, Path(cfg.runs_dir)))
     with atomic_path(out_dir / "results.md") as tmp:
         tmp.write_text(markdown)
     written = {"table": str(out_dir / "results.md"), "claims": verdicts, "lights": lights}
@@ -515,7 +568,7 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
         written["closed_loop"] = [str(p) for p in closed_loop]
     tolerance_figure(table, out_dir / "tolerance_bands.png", title)
     written["tolerance_bands"] = str(out_dir / "tolerance_bands.png")
-    curves = learning_curves(cfg.mlflow.tracking_uri, runs)
+    curves = learning_curves(runs)
     learning_curves_figure(curves, out_dir / "learning_curves.png", title)
     written["learning_curves"] = str(out_dir / "learning_curves.png")
     if tables:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
 import time
 import warnings
 from pathlib import Path
@@ -19,16 +20,20 @@ from typing import Any
 
 import lightning as L
 import numpy as np
-from mlflow.entities import Metric
-from mlflow.tracking import MlflowClient
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from semdrive.dataset.datamodule import ShardDataModule
 from semdrive.errors import one_handler_per_record
 from semdrive.evaluation.drivelets import DriveletClusters, drivelets
 from semdrive.evaluation.metrics import evaluation_metrics, flat_metrics
 from semdrive.evaluation.predict import prediction_table
-from semdrive.experiment import RUN_ID_FILE, prepare, read_run_id
+from semdrive.experiment import (
+    TRAINING_SUMMARY,
+    evaluated_checkpoint,
+    log_run_metrics,
+    prepare,
+    update_run_file,
+)
 from semdrive.io import atomic_dir, write_json
 
 log = logging.getLogger(__name__)
@@ -82,26 +87,9 @@ def predict(
     return list(outputs or [])
 
 
-def log_to_mlflow(cfg: DictConfig, metrics: dict[str, float]) -> str | None:
-    """Add the test metrics to the run the training wrote; ``None`` without one."""
-    run_id = read_run_id(cfg.checkpoint_dir)
-    if run_id is None:
-        log.warning(
-            "no %s in %s: test metrics not logged to MLflow", RUN_ID_FILE, cfg.checkpoint_dir
-        )
-        return None
-    client = MlflowClient(tracking_uri=cfg.mlflow.tracking_uri)
-    now = int(time.time() * 1000)
-    client.log_batch(run_id, metrics=[Metric(k, v, now, 0) for k, v in metrics.items()])
-    client.set_tag(run_id, "evaluated_on", str(cfg.data.shards_dir))
-    return run_id
-
-
 def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
     """Score one trained experiment on the test split; return the nested metrics."""
-    checkpoint = Path(cfg.checkpoint_dir) / "last.ckpt"
-    if not checkpoint.is_file():
-        raise FileNotFoundError(f"no checkpoint {checkpoint}: train {cfg.experiment.name} first")
+    checkpoint = evaluated_checkpoint(cfg.checkpoint_dir)
     cfg, datamodule, module = prepare(cfg)
     started = time.perf_counter()
     subsets = list(cfg.evaluation.subsets)
@@ -117,22 +105,24 @@ def evaluate(cfg: DictConfig) -> dict[str, dict[str, float]]:
     )
     if not np.isfinite(drivelets(table, "pred")).all():
         log.warning("%s predicted non-finite values", cfg.experiment.name)
-    run_id = log_to_mlflow(cfg, flat_metrics(metrics))
+    run_id = log_run_metrics(cfg, flat_metrics(metrics), {"evaluated_checkpoint": checkpoint.name})
+    training = checkpoint.parent / TRAINING_SUMMARY
     with atomic_dir(cfg.evaluation.out_dir) as tmp:
         table.to_parquet(tmp / "predictions.parquet", index=False)
         write_json(metrics, tmp / "metrics.json")
-        write_json(
-            {
-                "experiment": cfg.experiment.name,
-                "mlflow_run_id": run_id,
-                "checkpoint": str(Path(cfg.checkpoint_dir) / "last.ckpt"),
-                "test_every_n_frames": int(cfg.data.test_every_n_frames),
-                "samples": len(table),
-                "predict_seconds": round(seconds, 1),
-                "samples_per_second": round(len(table) / max(seconds, 1e-9), 1),
-                "config": OmegaConf.to_container(cfg.evaluation, resolve=True),
-            },
-            tmp / "evaluation.json",
-        )
+        if training.is_file():  # the evaluated run's budget, beside its scores
+            shutil.copyfile(training, tmp / TRAINING_SUMMARY)
+    update_run_file(
+        cfg.run_file,
+        evaluation={
+            "mlflow_run_id": run_id,
+            "checkpoint": str(checkpoint),
+            "out_dir": str(cfg.evaluation.out_dir),
+            "test_every_n_frames": int(cfg.data.test_every_n_frames),
+            "samples": len(table),
+            "predict_seconds": round(seconds, 1),
+            "samples_per_second": round(len(table) / max(seconds, 1e-9), 1),
+        },
+    )
     log.info("evaluated %s: %s", cfg.experiment.name, json.dumps(metrics.get("S", {})))
     return metrics
