@@ -11,7 +11,12 @@ driver: model                # model (+experiment=<name>) | human | sumo
 drive:
   out_root: ${data_dir}/drive          # one folder per driver: <out_root>/<experiment or driver>
   chapters: []               # "route:chapter" to drive; [] = every test chapter of the world
-  workers: 2                 # chapters driven in parallel (one SUMO per process)
+  workers: 2                 # chapters driven in parallel (one SUMO per process); a worker
+                             # that dies (libsumo segfault) costs its chapter one attempt:
+                             # retried once in a fresh process, else `failed` in metrics.json
+  max_chapter_s: ${world.pipeline.drive_max_chapter_s}  # cut each chapter to its first
+                             # this many seconds (the human's log and path too; the driver
+                             # gets time_allowance x the cut); null = whole chapters
   torch_threads: 1           # per worker
   time_allowance: 1.25       # a driver may take this much longer than the human did
   perceive_every_n_steps: 2  # the model (and the camera network) runs every n 0.1 s steps:
@@ -45,3 +50,7 @@ drive:
                 off_road: 0.8, lane_departure: 1.0, intervention: 1.0}
   plots: true                # a bird's-eye plot per chapter
   video_frames: 300          # MP4 of the first chapter's first frames (0: none; models only)
+  fault_injection:           # tests: the worker of `chapter` ("route:chapter") kills itself
+    chapter: null            #   (SIGKILL, like a libsumo segfault) before drive step `step`
+    step: null               #   on the listed attempts (1 = the first, 2 = the retry);
+    attempts: [1]            #   chapter: null = off

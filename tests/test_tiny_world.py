@@ -46,13 +46,14 @@ def test_one_command_runs_the_whole_pipeline_on_the_tiny_world(tmp_path: Path) -
     lock = yaml.safe_load((repo / "dvc.lock").read_text())["stages"]
     expected = {
         "simulate", "matching", "features", "segmentation", "shards", "samples", "perception",
-        "train@maps_only-0", "clusters", "evaluate@maps_only-0", "baseline@gbm_semantic",
+        "clusters", "fit@maps_only", "baseline@gbm_semantic",
         "baseline@gbm_semantic_can", "ablation", "report", "drive@maps_only",
         "drive_reference@human", "drive_reference@sumo",
     }  # fmt: skip
     assert expected <= set(lock)
-    assert "world=tiny" in lock["train@maps_only-0"]["cmd"]
-    assert (repo / "checkpoints/tiny/maps_only/seed0/last.ckpt").is_file()
+    assert "world=tiny" in lock["fit@maps_only"]["cmd"]
+    assert (repo / "checkpoints/tiny/maps_only/seed0/best.ckpt").is_file()
+    assert (repo / "data/tiny/evaluation/maps_only/seed0/training.json").is_file()
     table = pd.read_csv(repo / "reports/tiny/results.csv")
     assert list(table.Model) == [
         "maps_only", "gbm_semantic", "gbm_semantic_can", "constant (training mean)"

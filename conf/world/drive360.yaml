@@ -21,3 +21,4 @@ pipeline:
   render_size: 224
   n_clusters: 50
   ablation_overrides: []
+  drive_max_chapter_s: null    # closed loop: whole test chapters (conf/drive.yaml)

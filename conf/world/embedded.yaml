@@ -102,3 +102,5 @@ pipeline:
   n_clusters: 50               # H's k-means clusters of human drivelets
   ablation_overrides:          # training (and evaluation) of every ablation run; the small
     - size.train_batches_per_epoch=300    # model affords longer epochs (9,600 sequences)
+  drive_max_chapter_s: 60      # closed loop: each test chapter's first 60 s (of 300), so
+                               # that twelve drivers fit the main job (conf/drive.yaml)

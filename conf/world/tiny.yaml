@@ -24,3 +24,4 @@ pipeline:
   render_size: 48
   n_clusters: 4
   ablation_overrides: []
+  drive_max_chapter_s: null    # closed loop: whole test chapters (conf/drive.yaml)

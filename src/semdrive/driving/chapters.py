@@ -10,7 +10,7 @@ driver is compared with comes from here: the human's positions, steering and spe
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -131,3 +131,15 @@ def read_test_chapters(
     if missing:
         raise ValueError(f"chapters {missing} are not test chapters of {recordings}")
     return chapters
+
+
+def cut_chapter(chapter: TestChapter, max_s: float | None) -> TestChapter:
+    """The chapter's first ``max_s`` seconds (``None``: the whole chapter): the human's log,
+    path and edges end at the cut, so completion and the human comparison are judged over the
+    same part that is driven (a driver still gets ``time_allowance`` times the cut)."""
+    if max_s is None or float(max_s) >= chapter.duration_s:
+        return chapter
+    if float(max_s) <= 0:
+        raise ValueError(f"drive.max_chapter_s must be > 0, not {max_s}")
+    human = chapter.human[chapter.human["time_s"] < float(max_s) - 1e-9].reset_index(drop=True)
+    return replace(chapter, human=human, sumo_edges=driven_edges(human["sumo_edge"]))

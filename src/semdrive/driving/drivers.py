@@ -15,7 +15,6 @@ import logging
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -23,7 +22,7 @@ import torch
 from omegaconf import DictConfig
 
 from semdrive.dataset.datamodule import images_to_float
-from semdrive.experiment import prepare
+from semdrive.experiment import evaluated_checkpoint, prepare
 from semdrive.models.driving import DrivingModel
 
 log = logging.getLogger(__name__)
@@ -100,10 +99,9 @@ class ModelDriver:
 
 
 def load_model_driver(cfg: DictConfig, perceive_every_n_steps: int) -> ModelDriver:
-    """The experiment's last checkpoint as a driver (built through the training config)."""
-    checkpoint = Path(cfg.checkpoint_dir) / "last.ckpt"
-    if not checkpoint.is_file():
-        raise FileNotFoundError(f"no checkpoint {checkpoint}: train {cfg.experiment.name} first")
+    """The experiment's evaluated checkpoint (``best.ckpt``, the lowest validation loss, as
+    evaluation and the report use) as a driver, built through the training config."""
+    checkpoint = evaluated_checkpoint(cfg.checkpoint_dir)
     cfg, datamodule, module = prepare(cfg)
     state = torch.load(checkpoint, map_location="cpu", weights_only=False)["state_dict"]
     module.load_state_dict(state)

@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from semdrive.driving.camera_view import CameraView
 from semdrive.driving.chapters import TestChapter
@@ -59,9 +58,12 @@ from semdrive.sensors.camera import CameraRenderer
 from semdrive.world.network import net_to_lonlat
 from semdrive.world.sumo_terms import EGO_ID, signal_char
 from semdrive.world.traffic import Simulation
+from semdrive.world.traffic_net import TrafficNet
 
 log = logging.getLogger(__name__)
 
+#: The human log's columns the loop reads per step (as numpy arrays: no pandas per step).
+HUMAN_COLUMNS = ("x_m", "y_m", "heading_rad", "speed_mps", "steering_deg", "speed_kmh")
 #: Where, along the human's path, the route counts as completed (m before its end).
 COMPLETION_MARGIN_M = 2.0
 SUMO_REFERENCE_TYPE = "sumo_reference"
@@ -112,8 +114,14 @@ class DriveWorld:
         return CameraRenderer.from_config(scene, self.world_cfg["sensors"]["camera"])
 
     @cached_property
+    def traffic_net(self) -> TrafficNet:
+        """The net as the simulation reads it (one sumolib parse per map and process, shared
+        by every chapter's :class:`Simulation` and by :attr:`lane_map`)."""
+        return TrafficNet(self.net_path)
+
+    @cached_property
     def lane_map(self) -> LaneMap:
-        return LaneMap.from_net(self.net_path)
+        return LaneMap(self.traffic_net.sumolib_net)
 
     @cached_property
     def road_map(self) -> RoadMap:
@@ -252,6 +260,8 @@ class ChapterDrive:
         self.dt = float(sim.settings.step_s)
         human = chapter.human
         self.human = human
+        self.h = {c: human[c].to_numpy() for c in HUMAN_COLUMNS}  # per-step look-ups, no pandas
+        self.n_human = len(human)
         self.human_xy = human[["x_m", "y_m"]].to_numpy()
         self.cursor = PathCursor(self.human_xy)
         self.safety = SafetyDriver(settings, human, self.cursor)
@@ -273,12 +283,10 @@ class ChapterDrive:
 
     # ---- the loop ---------------------------------------------------------------------------
 
-    def run(self) -> DriveLog:
-        h = self.human.iloc[0]
-        state = VehicleState(
-            float(h.x_m), float(h.y_m), float(h.heading_rad), float(h.speed_mps),
-            float(h.steering_deg),
-        )  # fmt: skip
+    def run(self, step_hook: Callable[[int], None] | None = None) -> DriveLog:
+        """Drive the chapter; ``step_hook(k)``, where given, is called before each step ``k``
+        (the stage's fault-injection test hook)."""
+        state = self._human_state(0)
         mode = self.driver.mode
         ego = _hand_over(self.sim, self.route_edges, mode)
         self.detectors = _Detectors.new(self.s, ego.length_m)
@@ -287,6 +295,8 @@ class ChapterDrive:
         prediction: np.ndarray | None = None
         started = time.perf_counter()
         for k in range(n_steps):
+            if step_hook is not None:
+                step_hook(k)
             t = k * self.dt
             if mode == "sumo":
                 state = self._sumo_state(state)
@@ -294,7 +304,7 @@ class ChapterDrive:
             progress = self._detect(t, state, world, prediction)
             if progress >= self.cursor.length_m:
                 break
-            if mode == "replay" and k + 1 >= len(self.human):
+            if mode == "replay" and k + 1 >= self.n_human:
                 break
             reset = self._intervention(t, state, world)
             if reset is not None:
@@ -304,6 +314,13 @@ class ChapterDrive:
             if mode != "sumo" or reset is not None:  # SUMO's driver too is put back
                 ego.place(state, keep_speed=mode != "sumo")
             self.sim.advance(first + k + 1)
+            if EGO_ID in self.ls.simulation.getArrivedIDList():
+                # placed off the human's route, the ego's route is the one edge it is on, and
+                # SUMO removes it at that edge's end; any further query on it would be on a
+                # vehicle SUMO has freed (the closed loop's libsumo crash): the chapter ends
+                why = "SUMO removed the ego: it arrived at the end of its route"
+                self.log.event(self.chapter, t, state.x_m, state.y_m, "ego_removed", why)
+                break
         self.log.seconds["drive_s"] = time.perf_counter() - started
         self.log.seconds["simulated_s"] = round(k * self.dt, 3)
         return self.log
@@ -320,12 +337,7 @@ class ChapterDrive:
         """Agents (by id), signal states and the next signal around the ego."""
         ls, reader = self.ls, self.sim.reader
         nearby = ls.vehicle.getContextSubscriptionResults(EGO_ID) or {}
-        agents = {}
-        for aid, values in nearby.items():
-            if aid != EGO_ID:
-                found = reader.agents({aid: values}, state.x_m, state.y_m)
-                if found:
-                    agents[aid] = found[0]
+        agents = reader.agents_by_id(nearby, state.x_m, state.y_m)
         tls = ls.vehicle.getNextTLS(EGO_ID)
         nxt = tls[0] if tls else None
         colliders = set()
@@ -341,9 +353,17 @@ class ChapterDrive:
 
     # ---- detectors --------------------------------------------------------------------------
 
-    def _human_at(self, t: float) -> pd.Series | None:
+    def _human_row(self, t: float) -> int | None:
+        """The human's log row at drive time ``t``, or None after its end."""
         k = round(t / self.dt)
-        return self.human.iloc[k] if k < len(self.human) else None
+        return k if k < self.n_human else None
+
+    def _human_state(self, k: int, accel_mps2: float = 0.0) -> VehicleState:
+        h = self.h
+        return VehicleState(
+            float(h["x_m"][k]), float(h["y_m"][k]), float(h["heading_rad"][k]),
+            float(h["speed_mps"][k]), float(h["steering_deg"][k]), accel_mps2,
+        )  # fmt: skip
 
     def _detect(
         self, t: float, state: VehicleState, world: dict[str, Any], prediction: np.ndarray | None
@@ -369,7 +389,8 @@ class ChapterDrive:
         self.off_road_fired = d.off_road.update(off_road, t)
         if self.off_road_fired:
             self.log.event(ch, t, x, y, "off_road", "")
-        human = self._human_at(t)
+        row = self._human_row(t)
+        h = self.h
         nan = float("nan")
         self.log.steps.append(
             {
@@ -380,10 +401,10 @@ class ChapterDrive:
                 "curvature_1pm": curvature_of_steering(state.steering_wheel_deg, self.s.vehicle),
                 "predicted_steering_deg": nan if prediction is None else prediction[0, 0],
                 "predicted_speed_kmh": nan if prediction is None else prediction[0, 1],
-                "human_x_m": nan if human is None else human.x_m,
-                "human_y_m": nan if human is None else human.y_m,
-                "human_steering_deg": nan if human is None else human.steering_deg,
-                "human_speed_kmh": nan if human is None else human.speed_kmh,
+                "human_x_m": nan if row is None else h["x_m"][row],
+                "human_y_m": nan if row is None else h["y_m"][row],
+                "human_steering_deg": nan if row is None else h["steering_deg"][row],
+                "human_speed_kmh": nan if row is None else h["speed_kmh"][row],
                 "route_progress_m": progress, "route_length_m": self.cursor.length_m,
                 "lane_offset_m": lane_offset,
                 "speed_limit_kmh": self.route_lanes.speed_limit_mps(x, y) * 3.6,
@@ -469,11 +490,9 @@ class ChapterDrive:
             if len(self.log.video) < self.video_frames:
                 self.log.video.append(self._video_frame(t, state, frame, inputs, prediction))
         if driver.mode == "replay" or prediction is None:
-            nxt = self.human.iloc[min(k + 1, len(self.human) - 1)]
-            return VehicleState(
-                float(nxt.x_m), float(nxt.y_m), float(nxt.heading_rad), float(nxt.speed_mps),
-                float(nxt.steering_deg), (float(nxt.speed_mps) - state.speed_mps) / self.dt,
-            ), prediction  # fmt: skip
+            j = min(k + 1, self.n_human - 1)
+            accel = (float(self.h["speed_mps"][j]) - state.speed_mps) / self.dt
+            return self._human_state(j, accel), prediction
         steering, speed = follow_drivelet(
             state, float(prediction[0, 0]), float(prediction[0, 1]), self.dt, self.s.vehicle
         )
@@ -507,7 +526,7 @@ class ChapterDrive:
         its true pose (``route_source: truth``) or from its GPS through the map matcher
         (``gps``)."""
         route, keys = self.route, self.driver.route_keys
-        row = min(round(self.t / self.dt), len(self.human) - 1)
+        row = min(round(self.t / self.dt), self.n_human - 1)
         fix = self.gps.read(row, state.x_m, state.y_m)
         if self.gps_route is not None:
             self.route_s = self.gps_route.update(self.t, fix.lat, fix.lon, fix.new, state.speed_mps)
@@ -543,13 +562,14 @@ class ChapterDrive:
     def _video_frame(
         self, t: float, state: VehicleState, frame: Any, inputs: dict, prediction: np.ndarray | None
     ) -> dict[str, Any]:
-        human = self._human_at(t)
+        row = self._human_row(t)
+        h = self.h
         render = inputs.get("here", inputs.get("tomtom"))
         return {
             "time_s": t,
             "camera_rgb": self._no_camera() if frame is None else frame.rgb,
             "render_rgb": None if render is None else render.transpose(1, 2, 0),
             "predicted": None if prediction is None else (prediction[0, 0], prediction[0, 1]),
-            "human": None if human is None else (human.steering_deg, human.speed_kmh),
+            "human": None if row is None else (h["steering_deg"][row], h["speed_kmh"][row]),
             "applied": (state.steering_wheel_deg, state.speed_mps * 3.6),
         }

@@ -27,6 +27,7 @@ EVENT_KINDS = (
     "lane_departure",
     "off_road",
     "intervention",
+    "ego_removed",  # SUMO removed the ego (it left its route and reached the end of an edge)
 )
 # metric name of each event count
 COUNT_KEYS = {
@@ -36,8 +37,9 @@ COUNT_KEYS = {
     "lane_departure": "lane_departures",
     "off_road": "off_road_episodes",
     "intervention": "interventions",
+    "ego_removed": "ego_removals",
 }
-INFRACTION_KINDS = tuple(k for k in EVENT_KINDS if k != "intervention")
+INFRACTION_KINDS = tuple(k for k in EVENT_KINDS if k not in ("intervention", "ego_removed"))
 MOVING_MPS = 1.0  # speeding is measured over the time the car moves faster than this
 
 _PENALTIES = MappingProxyType(
@@ -48,6 +50,7 @@ _PENALTIES = MappingProxyType(
         "off_road": 0.8,
         "lane_departure": 1.0,
         "intervention": 1.0,
+        "ego_removed": 1.0,
     }
 )
 

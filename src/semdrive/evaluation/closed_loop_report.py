@@ -25,6 +25,7 @@ import pandas as pd
 from scipy.stats import permutation_test, rankdata, spearmanr
 
 from semdrive.driving.pictures import plot_chapters_grid
+from semdrive.driving.scores import EVENT_KINDS
 from semdrive.io import atomic_path, write_csv
 
 log = logging.getLogger(__name__)
@@ -44,16 +45,18 @@ TABLE_COLUMNS = (
     ("Lane departures", "lane_departures"), ("Off-road s", "off_road_s"),
     ("Speeding %", "speeding_pct"), ("Jerk p95 m/s³", "jerk_p95_mps3"),
     ("Lat. acc. p95 m/s²", "lateral_accel_p95_mps2"), ("Speed / human", "speed_ratio"),
+    ("Chapters retried", "chapters_retried"), ("Chapters failed", "chapters_failed"),
 )  # fmt: skip
-COUNT_COLUMNS = ("Collisions veh", "Collisions ped", "Red lights", "Lane departures")
+#: What the drive stage's metrics.json says of the stage (beside the scores' ``total``).
+STAGE_METRICS = ("chapters_retried", "chapters_failed", "max_chapter_s")
+COUNT_COLUMNS = (
+    "Collisions veh", "Collisions ped", "Red lights", "Lane departures", "Chapters retried",
+    "Chapters failed",
+)  # fmt: skip
 REFERENCE_ORDER = ("human", "sumo")
 #: Table II's open-loop columns (report.METRIC_COLUMNS' headers on the whole test set S).
 OPEN_LOOP_COLUMNS = {"A_delta": "S A_δ ↓", "A_v": "S A_v ↓"}
 CLOSED_LOOP_METRICS = ("autonomy_pct", "driving_score")
-EVENT_KINDS = (
-    "collision_vehicle", "collision_pedestrian", "red_light", "lane_departure", "off_road",
-    "intervention",
-)  # fmt: skip
 VIDEO_NAMES = ("drive.mp4", "drive.avi")  # .avi: DriveVideo's fallback without mp4v
 
 
@@ -77,12 +80,13 @@ def read_drives(drive_dir: Path) -> pd.DataFrame:
             "folder": str(folder),
         }
         row.update({m: total.get(m, math.nan) for m in METRICS})
+        row.update({m: metrics.get(m, math.nan) for m in STAGE_METRICS})
         rows.append(row)
     log.info("closed loop: %d drives in %s, %d folders without metrics.json skipped",
              len(rows), drive_dir, skipped)  # fmt: skip
-    columns = ["driver", "kind", "experiment", "seed", "folder", *METRICS]
+    columns = ["driver", "kind", "experiment", "seed", "folder", *METRICS, *STAGE_METRICS]
     frame = pd.DataFrame(rows, columns=columns)
-    return frame.astype({m: float for m in METRICS})
+    return frame.astype({m: float for m in (*METRICS, *STAGE_METRICS)})
 
 
 def _model_name(row: pd.Series) -> str:
@@ -350,6 +354,24 @@ def _copy_video(drives: pd.DataFrame, reports_dir: Path) -> Path | None:
     return None
 
 
+def _chapters_text(drives: pd.DataFrame) -> str:
+    """What was driven: the chapter cut (``drive.max_chapter_s``) and the chapters whose
+    simulator process died (retried once; failed twice: left out of that driver's scores)."""
+    cuts = sorted({float(c) for c in drives["max_chapter_s"] if c == c})
+    if cuts:
+        cut = ", ".join(f"{c:g}" for c in cuts)
+        text = f"Each test chapter was driven over its first {cut} s only (`drive.max_chapter_s`)."
+    else:
+        text = "Each test chapter was driven whole."
+    lost = drives[drives["chapters_failed"].fillna(0) > 0]
+    retried = int(drives["chapters_retried"].fillna(0).sum())
+    text += f" Chapters retried after their simulator process died: {retried}"
+    if lost.empty:
+        return text + "; failed: none."
+    names = ", ".join(f"{r.driver} ({int(r.chapters_failed)})" for r in lost.itertuples())
+    return text + f"; failed twice and left out of the scores: {names}."
+
+
 def write_closed_loop(
     drive_dir: Path, reports_dir: Path, order: Sequence[str], open_loop: pd.DataFrame
 ) -> list[Path]:
@@ -379,6 +401,7 @@ def write_closed_loop(
         text.append(f"Not measured: no drive with a metrics.json in {drive_dir}.\n")
     else:
         text.append(_markdown_table(table) + "\n")
+        text.append(_chapters_text(drives) + "\n")
     correlation = open_vs_closed(open_loop, drives)
     text += [_correlation_text(correlation) + "\n", most_common_failure(drives) + "\n"]
     if figure is not None:

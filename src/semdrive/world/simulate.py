@@ -15,6 +15,7 @@ import multiprocessing as mp
 import pickle
 import shutil
 import time
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -98,6 +99,16 @@ class RouteRandomness:
         seed_seq = np.random.SeedSequence([world_seed, index])
         sensor, render, lighting = (np.random.default_rng(s) for s in seed_seq.spawn(3))
         return cls(sensor, render, lighting, int(seed_seq.generate_state(1)[0] % 2**31))
+
+
+def chapter_lighting(
+    rng: np.random.Generator, chapters: Iterable[Any], camera_cfg: Mapping[str, Any]
+) -> dict[int, dict[str, float]]:
+    """The camera's photometric settings of each chapter of a route: drawn from the route's
+    lighting stream (:attr:`RouteRandomness.lighting`), one per chapter in the given order
+    (all of the route's chapters, ascending). The closed-loop camera draws them the same way."""
+    jitter = float(camera_cfg["photometric_jitter"])
+    return {int(c): sample_photometric(rng, jitter) for c in chapters}
 
 
 def _label_junction_ways(
@@ -249,8 +260,7 @@ def _render_and_write(
     camera_cfg = job.world["sensors"]["camera"]
     renderer = _load_renderer(job.scene_path, camera_cfg)
     chapters = sorted(table.chapter.unique())
-    jitter = float(camera_cfg["photometric_jitter"])
-    lighting = {int(c): sample_photometric(rngs.lighting, jitter) for c in chapters}
+    lighting = chapter_lighting(rngs.lighting, chapters, camera_cfg)
     jpeg_quality = int(camera_cfg["jpeg_quality"])
     with RouteWriter(job.recordings_root, job.route["name"], jpeg_quality=jpeg_quality) as writer:
         cameras, labels, render_s = _render_frames(

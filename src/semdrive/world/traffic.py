@@ -163,9 +163,13 @@ class FrameReader:
 
     def agents(self, nearby: dict, ex: float, ey: float) -> list[AgentState]:
         """Vehicles and persons within ``agent_radius_m`` of the ego centre."""
+        return list(self.agents_by_id(nearby, ex, ey).values())
+
+    def agents_by_id(self, nearby: dict, ex: float, ey: float) -> dict[str, AgentState]:
+        """:meth:`agents` by SUMO id, in the same order."""
         tc = self.tc
         radius_sq = self.settings.agent_radius_m**2
-        out: list[AgentState] = []
+        out: dict[str, AgentState] = {}
         for aid, values in nearby.items():
             if aid == EGO_ID:
                 continue
@@ -177,7 +181,7 @@ class FrameReader:
             if (x - ex) ** 2 + (y - ey) ** 2 > radius_sq:
                 continue
             colour = self._colour(aid, kind)
-            out.append(AgentState(kind, x, y, heading, length_m, width_m, height_m, colour))
+            out[aid] = AgentState(kind, x, y, heading, length_m, width_m, height_m, colour)
         return out
 
     def signal_states(self, ex: float, ey: float, refresh: bool) -> dict[str, str]:
@@ -235,9 +239,12 @@ class Simulation:
         world_cfg: Mapping[str, Any],
         seed: int,
         sumo_options: Sequence[str] = (),
+        net: TrafficNet | None = None,
     ) -> None:
         """``sumo_options``: further SUMO options (the closed loop's collision detection;
-        none for the recordings)."""
+        none for the recordings). ``net``: the map's :class:`TrafficNet` where the caller
+        already read it (the closed loop keeps one per map and process; it is never
+        modified), else it is read from the map source's net."""
         import libsumo
 
         self.ls = libsumo
@@ -257,7 +264,7 @@ class Simulation:
             raise FileNotFoundError(f"SUMO net not found: {self.net_path}")
         self.run_dir = Path(map_source.work_dir) / "runs" / self.route_name
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.net = TrafficNet(self.net_path)
+        self.net = TrafficNet(self.net_path) if net is None else net
         if not self.net.ego_edges:
             raise ValueError(f"{self.net_path}: the net has no drivable edges for the ego")
         ids = itertools.count()  # one counter: vehicle, person and ego route ids never clash
