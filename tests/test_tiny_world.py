@@ -60,6 +60,22 @@ def test_one_command_runs_the_whole_pipeline_on_the_tiny_world(tmp_path: Path) -
     ]  # fmt: skip
     assert not (repo / "data/embedded").exists()
     _check_closed_loop(repo, env)
+    _check_return_to_the_main_job(repo, env)
+
+
+def _check_return_to_the_main_job(repo: Path, env: dict[str, str]) -> None:
+    """`dvc exp run` leaves the workspace on the tiny world; the README's one line back
+    (`git checkout params.yaml dvc.lock`) makes `dvc repro` mean the embedded world again."""
+    assert yaml.safe_load((repo / "params.yaml").read_text())["world"] == "tiny"
+    subprocess.run(["git", "checkout", "params.yaml", "dvc.lock"], cwd=repo, check=True)
+    done = subprocess.run(
+        ["dvc", "status", "--json"], cwd=repo, env=env, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    to_run = json.loads(done.stdout)
+    assert "simulate" in to_run, to_run  # the embedded world's first stage has not run
+    deps = json.dumps(to_run["simulate"])
+    assert "data/embedded" in deps and "data/tiny" not in deps, deps
 
 
 def _check_closed_loop(repo: Path, env: dict[str, str]) -> None:
