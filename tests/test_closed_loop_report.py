@@ -15,6 +15,7 @@ from semdrive.driving.pictures import DriveVideo, count_frames, plot_chapter
 from semdrive.evaluation.closed_loop_report import (
     TABLE_COLUMNS,
     closed_loop_table,
+    floors_text,
     open_vs_closed,
     read_drives,
     write_closed_loop,
@@ -74,7 +75,7 @@ def _metrics(driver: str, kind: str, completion: float, autonomy: float, score: 
         "lateral_accel_p95_mps2": 0.1, "mean_speed_kmh": 36.0, "human_mean_speed_kmh": 36.0,
         "speed_ratio": 1.0, "interventions": events.get("intervention", 0),
         "autonomy_pct": autonomy, "driving_score": score,
-        "infractions_per_km": sum(events.values()) / (distance_m / 1000),
+        "infractions_per_km": sum(events.values()) / max(distance_m / 1000, 1e-3),
     }  # fmt: skip
     model = kind == "model"
     return {
@@ -176,3 +177,32 @@ def test_chapter_plot_and_video_are_written_and_read_back(tmp_path: Path) -> Non
         video.add(np.zeros((8, 8, 3), np.uint8), None, 0.0, None, None, (0.0, 0.0))
         raise RuntimeError("drive failed")
     assert list(tmp_path.glob("*broken*")) == []
+
+
+def test_floors_come_after_the_references_and_every_model_is_checked_against_them(
+    tmp_path: Path,
+) -> None:
+    floors = [
+        ("stand_still", "trivial", 0.0, 0.0, 0.0, {"intervention": 2}),
+        ("constant", "trivial", 30.0, 55.0, 10.0, {"intervention": 1}),
+    ]
+    drives = read_drives(make_drives(tmp_path / "drive", [*DRIVERS, *floors]))
+    table = closed_loop_table(drives, ORDER)
+    assert list(table.Driver) == ["human", "stand_still", "constant", "camera", "semantic",
+                                  "full"]  # fmt: skip
+    text = floors_text(drives)
+    # camera's autonomy (50 %) is below the constant driver's 55 %: named, with the metric
+    assert "1 of the 3 models do not score above them: camera (autonomy_pct)" in text
+    assert "every one" in floors_text(drives[drives.driver != "constant"])
+
+
+def test_the_table_gives_the_spread_over_chapters(tmp_path: Path) -> None:
+    folder = make_drives(tmp_path / "drive", DRIVERS[:1]) / "semantic"
+    metrics = json.loads((folder / "metrics.json").read_text())
+    chapters = {f"r0:{k}": {**metrics["total"], "autonomy_pct": a}
+                for k, a in enumerate((60.0, 70.0, 80.0))}  # fmt: skip
+    (folder / "metrics.json").write_text(json.dumps({**metrics, "chapters": chapters}))
+    row = read_drives(tmp_path / "drive").iloc[0]
+    # mean 70, sd 10 over 3 chapters: t(0.975, 2) * 10 / sqrt(3)
+    assert row["autonomy_pct_ci"] == pytest.approx(4.302653 * 10.0 / np.sqrt(3.0), rel=1e-5)
+    assert row["route_completion_pct_ci"] == 0.0  # the same completion on every chapter

@@ -123,8 +123,12 @@ def test_collision_detector_counts_each_contact_once() -> None:
     assert detector.update(0.0, 0.0, 0.0, agents | {"walker": _car(60, 0)}, time_s=3.5) == [
         ("overlap", "vehicle")
     ]
-    reported = detector.update(0.0, 0.0, 0.0, {}, ["ghost"], time_s=4.0)
-    assert reported == [("ghost", "vehicle")]
+    # contacts someone else reports (SUMO) go through the same once-per-contact rule
+    assert detector.reported(["ghost", "walker"], {"walker": walker}, time_s=4.0) == [
+        ("ghost", "vehicle"),
+        ("walker", "pedestrian"),
+    ]
+    assert detector.reported(["ghost"], {}, time_s=4.1) == []
 
 
 # --------------------------------------------------------------------------------------------
@@ -272,11 +276,13 @@ def test_chapter_metrics() -> None:
     events = _events([("a", 0, 50.0, "intervention"), ("a", 0, 80.0, "intervention"),
                       ("a", 0, 90.0, "red_light"), ("a", 1, 90.0, "red_light")])  # fmt: skip
     m = chapter_metrics(steps, events, ScoreConfig())
-    assert m["route_completion_pct"] == 100.0
+    assert m["route_completion_pct"] == pytest.approx(25.0)  # 500 m before the first take-over
+    assert m["progress_with_resets_pct"] == 100.0
     assert m["elapsed_s"] == pytest.approx(300.0)
     assert m["autonomy_pct"] == pytest.approx(96.0)
     assert m["interventions"] == 2 and m["red_lights"] == 1
-    assert m["driving_score"] == pytest.approx(70.0)
+    assert m["driving_score"] == pytest.approx(25.0 * 0.7 * 0.9**2)
+    assert m["interventions_per_km"] == pytest.approx(2 / 3.6003, rel=1e-3)
     assert m["off_road_s"] == pytest.approx(5.0)
     assert m["speeding_pct"] == pytest.approx(100.0 * 1001 / 3001, rel=1e-3)
     assert m["jerk_p95_mps3"] == 0.0  # 2 of 3000 intervals jerk
@@ -295,16 +301,42 @@ def test_total_metrics() -> None:
     )
     a, b = result["chapters"]["a:0"], result["chapters"]["b:3"]
     assert a["route_completion_pct"] == pytest.approx(50.0)
-    assert b["route_completion_pct"] == 100.0 and b["driving_score"] == pytest.approx(50.0)
+    assert b["route_completion_pct"] == pytest.approx(37.5)  # 300 m of 800 before the reset
+    assert b["progress_with_resets_pct"] == 100.0
+    assert b["driving_score"] == pytest.approx(37.5 * 0.5 * 0.9)
     total = result["total"]
-    assert total["route_completion_pct"] == pytest.approx(75.0)
-    assert total["driving_score"] == pytest.approx(50.0)
+    assert total["route_completion_pct"] == pytest.approx(43.75)
+    assert total["driving_score"] == pytest.approx((50.0 + 37.5 * 0.5 * 0.9) / 2)
     assert total["elapsed_s"] == pytest.approx(200.0) and total["distance_m"] == pytest.approx(
         2000.0
     )
     assert total["autonomy_pct"] == pytest.approx(97.0)
     assert total["collisions_pedestrian"] == 1 and total["speed_ratio"] == pytest.approx(0.8)
+    assert total["speed_ratio"] == pytest.approx(0.8)
     with pytest.raises(ValueError, match="unknown event kinds"):
         chapter_metrics(
             steps[steps["route"] == "a"], _events([("a", 0, 1.0, "crash")]), ScoreConfig()
         )
+
+
+def test_idle_time_resets_lane_centre_rule_and_speed_at_the_same_place() -> None:
+    steps = _steps("a", 0, 100.0, 10.0, 2000.0)
+    steps["idle"] = steps["time_s"].between(10.0, 19.95)  # 10 s standing with nothing ahead
+    steps["reset"] = steps["time_s"] == 50.0
+    steps.loc[steps["time_s"] == 50.0, "accel_mps2"] = 30.0  # the reset's jump
+    steps.loc[steps["time_s"] == 50.0, "curvature_1pm"] = 1.0
+    steps.loc[steps["time_s"].between(30.0, 31.95), "lane_offset_m"] = 1.2  # one departure
+    steps.loc[steps["time_s"].between(60.0, 60.95), "lane_offset_m"] = 0.8  # within 1 m
+    steps["human_speed_here_kmh"] = 45.0  # the human's speed where the car is
+    events = _events([("a", 0, 50.0, "intervention"), ("a", 0, 51.0, "sumo_collision_report")])
+    m = chapter_metrics(steps, events, ScoreConfig())
+    assert m["idle_s"] == pytest.approx(10.0)
+    assert m["autonomy_pct"] == pytest.approx(100.0 * (1.0 - (6.0 + 10.0) / 100.0))
+    assert m["lane_centre_departures"] == 1
+    assert m["autonomy_lane_centre_pct"] == pytest.approx(100.0 * (1.0 - (6.0 + 10.0) / 100.0))
+    assert m["jerk_p95_mps3"] == 0.0 and m["lateral_accel_p95_mps2"] == 0.0  # reset left out
+    assert m["speed_ratio"] == pytest.approx(36.0 / 45.0)
+    # SUMO's report is a diagnostic: counted, but not an infraction and not penalised
+    assert m["sumo_collision_reports"] == 1 and m["collisions_vehicle"] == 0
+    assert m["infractions_per_km"] == 0.0
+    assert m["driving_score"] == pytest.approx(25.0 * 0.9)  # 500 m of 2000 before the reset

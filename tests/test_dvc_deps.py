@@ -27,6 +27,7 @@ ENTRIES = {
     "ablation": [CLI, "semdrive.evaluation.ablation"],
     "drive": [CLI, "semdrive.driving.stage"],
     "drive_reference": [CLI, "semdrive.driving.stage"],
+    "drive_trivial": [CLI, "semdrive.driving.stage"],
     "report": [CLI, "semdrive.evaluation.report"],
 }
 

@@ -1,4 +1,4 @@
-"""Who drives: a trained model, or one of the two reference drivers.
+"""Who drives: a trained model, a reference driver, or a trivial driver.
 
 - :class:`ModelDriver`: a trained :class:`~semdrive.models.driving.DrivingModel` on its K-step
   history (the same batch keys, layouts and normalisation as in training), its predicted
@@ -7,14 +7,21 @@
   100 % route completion and autonomy with no infraction).
 - ``sumo``: SUMO's own car-following and lane-keeping driver on the human's route (a
   rule-based reference, with SUMO's default passenger type, not the human profiles).
+- :class:`CommandDriver`: the floors a model must beat in closed loop, through the same
+  command interface as a model (a steering-wheel angle and a speed, through the bicycle
+  model), blind to the world: ``stand_still`` (0 deg, 0 km/h), ``constant`` (the training
+  split's mean steering and speed, Table II's constant row) and ``blind_replay`` (the human's
+  CAN steering and speed at the same place along the route, replayed open loop).
 """
 
 from __future__ import annotations
 
+import json
 import logging
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -22,15 +29,19 @@ import torch
 from omegaconf import DictConfig
 
 from semdrive.dataset.datamodule import images_to_float
+from semdrive.driving.interventions import PathCursor
+from semdrive.driving.vehicle import VehicleState
 from semdrive.experiment import evaluated_checkpoint, prepare
 from semdrive.models.driving import DrivingModel
+from semdrive.world.state import AgentState
 
 log = logging.getLogger(__name__)
 
-Mode = Literal["model", "replay", "sumo"]
+Mode = Literal["model", "replay", "sumo", "command"]
 CAMERA_KEYS = ("camera", "camera_features", "flow", "masks")
 ROUTE_KEYS = ("features", "here", "tomtom")
-REFERENCE_DRIVERS = ("human", "sumo")
+REFERENCE_DRIVERS = ("human", "sumo", "expert")
+COMMAND_DRIVERS = ("stand_still", "constant", "blind_replay")
 
 
 @dataclass
@@ -48,6 +59,66 @@ class Reference:
     seed: int | None = None
     camera_keys: tuple[str, ...] = ()
     route_keys: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class CommandView:
+    """What a command driver may read at one step, filled by the harness: the car, its place
+    on the human's path (``path.s_m``, located this step; the rows of the human's log lie at
+    ``human_s_m`` along it), the road users and the next signal around it, the lane's limit."""
+
+    t: float
+    dt_s: float
+    state: VehicleState
+    path: PathCursor
+    human_s_m: np.ndarray
+    human: Mapping[str, np.ndarray]
+    agents: Mapping[str, AgentState]
+    next_signal: tuple[float | None, str | None]
+    speed_limit_mps: float
+    ego_length_m: float
+
+
+@dataclass
+class CommandDriver:
+    """A driver that reads nothing of the world: each step's command (steering-wheel deg,
+    speed km/h) from where the car is along the human's path only (see the module docstring).
+    ``mean_command``: the training mean (``constant``)."""
+
+    name: str
+    mean_command: tuple[float, float] = (0.0, 0.0)
+    mode: Mode = "command"
+    kind: str = "trivial"
+    experiment: str | None = None
+    seed: int | None = None
+    camera_keys: tuple[str, ...] = ()
+    route_keys: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.name not in COMMAND_DRIVERS:
+            raise ValueError(f"command drivers are {COMMAND_DRIVERS}, not {self.name!r}")
+
+    def command(self, view: CommandView) -> tuple[float, float]:
+        """(steering-wheel deg, speed km/h) for this step, from the car's place only."""
+        if self.name == "stand_still":
+            return 0.0, 0.0
+        if self.name == "constant":
+            return self.mean_command
+        at, rows = view.path.s_m, view.human_s_m
+        steering = float(np.interp(at, rows, view.human["steering_deg"]))
+        return steering, float(np.interp(at, rows, view.human["speed_kmh"]))
+
+
+def command_driver(name: str, clusters_file: str | Path | None) -> CommandDriver:
+    """A trivial driver; ``constant`` reads the training mean command, the ``mean`` (steering
+    deg, speed km/h) that the ``clusters`` stage writes to its drivelet clusters file, the one
+    Table II's constant row predicts."""
+    if name != "constant":
+        return CommandDriver(name)
+    if clusters_file is None or not Path(clusters_file).is_file():
+        raise FileNotFoundError(f"driver=constant needs the clusters file {clusters_file}")
+    steering_deg, speed_kmh = json.loads(Path(clusters_file).read_text())["mean"]
+    return CommandDriver(name, (float(steering_deg), float(speed_kmh)))
 
 
 class ModelDriver:

@@ -8,12 +8,17 @@ and speed, on the human's route:
 - a model's predicted steering-wheel angle and speed become motion through the bicycle model
   (:mod:`semdrive.driving.vehicle`), applied in SUMO with ``moveToXY`` in free placement (the ego
   can leave its lane) and ``setSpeed`` (so that background traffic and lights react to it);
-- the human replay moves the ego along the recorded poses; SUMO's own driver is let loose.
+- the human replay moves the ego along the recorded poses; SUMO's own driver is let loose;
+- a command driver (:mod:`semdrive.driving.drivers`: stand-still, the training mean, the
+  human's CAN replayed by place) gives a steering-wheel angle and speed each step, which move
+  the car through the same bicycle model as a model's.
 
-Every 0.1 s the detectors log collisions, red lights, lane departures, time off the road and
-the progress along the human's path. An intervention (off the road, off the route or stuck for
-longer than the thresholds) puts the ego back on the human's path where it had got to, is
-counted, and the drive goes on. The drive ends when the route is completed or after the
+Every 0.1 s the detectors log collisions (footprints that overlap; SUMO's own lane-based
+reports are logged beside them as a diagnostic), red lights, lane departures, time off the
+road, time standing with nothing to wait for, and the progress along the human's path. An
+intervention (off the road, off the route or stuck for longer than the thresholds) puts the
+ego back on the human's path where it had got to, is counted, and the drive goes on (the
+human's route given to SUMO again). The drive ends when the route is completed or after the
 human's time times ``time_allowance``.
 """
 
@@ -33,6 +38,7 @@ import numpy as np
 
 from semdrive.driving.camera_view import CameraView
 from semdrive.driving.chapters import TestChapter
+from semdrive.driving.drivers import CommandView
 from semdrive.driving.infractions import (
     CollisionDetector,
     EpisodeCounter,
@@ -46,6 +52,7 @@ from semdrive.driving.vehicle import (
     VehicleState,
     curvature_of_steering,
     follow_drivelet,
+    steering_for_curvature,
     step,
 )
 from semdrive.layout import DataLayout
@@ -81,7 +88,7 @@ class DriveSettings:
     off_route_min_s: float = 2.0
     off_road_min_s: float = 1.0
     stuck_speed_mps: float = 0.5
-    stuck_s: float = 30.0
+    stuck_s: float = 12.0
     ahead_clear_m: float = 20.0
     tomtom_lag_s: float = 1.2
     route_source: str = "truth"
@@ -224,7 +231,8 @@ def run_to_start(sim: Simulation, chapter: TestChapter) -> Any:
 class _Detectors:
     """The per-chapter infraction and intervention detectors."""
 
-    collisions: CollisionDetector
+    collisions: CollisionDetector  # footprints: the collisions that count
+    sumo_reports: CollisionDetector  # SUMO's lane-based reports: a diagnostic only
     red_light: RedLightDetector
     lane_departure: EpisodeCounter
     off_road: EpisodeCounter
@@ -232,6 +240,7 @@ class _Detectors:
     @classmethod
     def new(cls, s: DriveSettings, ego_length_m: float) -> _Detectors:
         return cls(
+            CollisionDetector(ego_length_m=ego_length_m),
             CollisionDetector(ego_length_m=ego_length_m),
             RedLightDetector(),
             EpisodeCounter(s.lane_departure_min_s),
@@ -263,6 +272,8 @@ class ChapterDrive:
         self.h = {c: human[c].to_numpy() for c in HUMAN_COLUMNS}  # per-step look-ups, no pandas
         self.n_human = len(human)
         self.human_xy = human[["x_m", "y_m"]].to_numpy()
+        # the human's progress along its own path per row: its speed at the ego's place
+        self.human_s_m = np.r_[0.0, np.cumsum(np.hypot(*np.diff(self.human_xy, axis=0).T))]
         self.cursor = PathCursor(self.human_xy)
         self.safety = SafetyDriver(settings, human, self.cursor)
         self.route_edges = world.lane_map.connected_route(chapter.sumo_edges)
@@ -289,10 +300,12 @@ class ChapterDrive:
         state = self._human_state(0)
         mode = self.driver.mode
         ego = _hand_over(self.sim, self.route_edges, mode)
+        self.ego_length_m = ego.length_m
         self.detectors = _Detectors.new(self.s, ego.length_m)
         first = round(self.chapter.start_s / self.dt)
         n_steps = round(self.chapter.duration_s * self.s.time_allowance / self.dt)
         prediction: np.ndarray | None = None
+        self.just_reset = False
         started = time.perf_counter()
         for k in range(n_steps):
             if step_hook is not None:
@@ -307,12 +320,16 @@ class ChapterDrive:
             if mode == "replay" and k + 1 >= self.n_human:
                 break
             reset = self._intervention(t, state, world)
+            self.just_reset = reset is not None
             if reset is not None:
-                state = reset
+                state, prediction = reset, None  # no stale prediction after a reset
             else:  # the state of the next step
                 state, prediction = self._decide(k, t, state, world, prediction)
             if mode != "sumo" or reset is not None:  # SUMO's driver too is put back
                 ego.place(state, keep_speed=mode != "sumo")
+            if reset is not None:
+                ego.follow_route(self.route_edges)  # the human's route again from there
+            self.sim.follow_ego(state.x_m, state.y_m)
             self.sim.advance(first + k + 1)
             if EGO_ID in self.ls.simulation.getArrivedIDList():
                 # placed off the human's route, the ego's route is the one edge it is on, and
@@ -326,12 +343,20 @@ class ChapterDrive:
         return self.log
 
     def _sumo_state(self, previous: VehicleState) -> VehicleState:
+        """SUMO's driver's state; its steering-wheel angle from the path's curvature (yaw
+        change per metre driven), as ``sensors.can`` derives the recorded angle."""
         reading = self.sim.ego.observe(self.chapter.chapter)
         accel = (reading.speed_mps - previous.speed_mps) / self.dt
+        travel_m = reading.speed_mps * self.dt
+        turn = math.remainder(reading.heading_rad - previous.heading_rad, math.tau)
+        steering = (
+            float(steering_for_curvature(turn / travel_m, self.s.vehicle))
+            if travel_m > 0.05
+            else previous.steering_wheel_deg
+        )
         return VehicleState(
-            reading.x, reading.y, reading.heading_rad, reading.speed_mps,
-            previous.steering_wheel_deg, accel,
-        )  # fmt: skip
+            reading.x, reading.y, reading.heading_rad, reading.speed_mps, steering, accel
+        )
 
     def _observe_world(self, state: VehicleState) -> dict[str, Any]:
         """Agents (by id), signal states and the next signal around the ego."""
@@ -376,11 +401,11 @@ class ChapterDrive:
             progress = self.cursor.length_m  # the route's end is reached
         lane_offset = self.lane_offset_m = self.route_lanes.offset_m(x, y)
         off_road = self.world.lane_map.off_road(x, y)
-        hits = d.collisions.update(
-            x, y, state.heading_rad, world["agents"], world["colliders"], time_s=t
-        )
+        hits = d.collisions.update(x, y, state.heading_rad, world["agents"], time_s=t)
         for aid, kind in hits:
             self.log.event(ch, t, x, y, f"collision_{kind}", self._contact(aid, state, world))
+        for aid, _ in d.sumo_reports.reported(world["colliders"], world["agents"], time_s=t):
+            self.log.event(ch, t, x, y, "sumo_collision_report", self._contact(aid, state, world))
         distance, signal = world["next_signal"]
         if d.red_light.update(signal, distance):
             self.log.event(ch, t, x, y, "red_light", "")
@@ -405,18 +430,20 @@ class ChapterDrive:
                 "human_y_m": nan if row is None else h["y_m"][row],
                 "human_steering_deg": nan if row is None else h["steering_deg"][row],
                 "human_speed_kmh": nan if row is None else h["speed_kmh"][row],
+                "human_speed_here_kmh": float(np.interp(progress, self.human_s_m, h["speed_kmh"])),
                 "route_progress_m": progress, "route_length_m": self.cursor.length_m,
                 "lane_offset_m": lane_offset,
                 "speed_limit_kmh": self.route_lanes.speed_limit_mps(x, y) * 3.6,
                 "off_road": off_road,
                 "next_signal_state": signal or "", "interventions": self.interventions,
+                "reset": self.just_reset, "idle": False,
             }
         )  # fmt: skip
         return progress
 
     @staticmethod
     def _contact(agent_id: str, state: VehicleState, world: dict[str, Any]) -> str:
-        """A collision's detail: who, who saw it (SUMO or the footprints), where it was."""
+        """A contact's detail: who, whether SUMO reported it too, where it was."""
         source = "sumo" if agent_id in world["colliders"] else "footprint"
         agent = world["agents"].get(agent_id)
         if agent is None:
@@ -445,14 +472,20 @@ class ChapterDrive:
         self, t: float, state: VehicleState, world: dict[str, Any]
     ) -> VehicleState | None:
         """The safety driver's reset (see :class:`SafetyDriver`), logged and counted."""
+        standing = state.speed_mps < self.s.stuck_speed_mps
         reason = self.safety.check(
             t,
             off_road=self.off_road_fired,
             route_offset_m=self.lane_offset_m,
-            standing=state.speed_mps < self.s.stuck_speed_mps and self._ahead_clear(state, world),
+            standing=standing,
+            excused=standing and not self._ahead_clear(state, world),
         )
+        self.log.steps[-1]["idle"] = self.safety.stuck.idle  # the step _detect just logged
         if not reason:
             return None
+        if reason == "off_route":
+            why = f"{self.lane_offset_m:.1f} m from the route's lanes"
+            self.log.event(self.chapter, t, state.x_m, state.y_m, "off_route", why)
         self.interventions += 1
         self.log.event(self.chapter, t, state.x_m, state.y_m, "intervention", reason)
         self.route_s, self.fixes = None, []
@@ -489,6 +522,14 @@ class ChapterDrive:
                 prediction = driver.predict()
             if len(self.log.video) < self.video_frames:
                 self.log.video.append(self._video_frame(t, state, frame, inputs, prediction))
+        if driver.mode == "command":  # this step's command, applied at once
+            view = CommandView(
+                t, self.dt, state, self.cursor, self.human_s_m, self.h, world["agents"],
+                world["next_signal"], self.route_lanes.speed_limit_mps(state.x_m, state.y_m),
+                self.ego_length_m,
+            )  # fmt: skip
+            steering_deg, speed_kmh = driver.command(view)
+            return step(state, steering_deg, speed_kmh / 3.6, self.dt, self.s.vehicle), None
         if driver.mode == "replay" or prediction is None:
             j = min(k + 1, self.n_human - 1)
             accel = (float(self.h["speed_mps"][j]) - state.speed_mps) / self.dt

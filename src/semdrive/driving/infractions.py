@@ -64,7 +64,8 @@ def _collision_kind(agent: AgentState | None) -> str:
 
 class CollisionDetector:
     """New contacts of the ego with other road users: footprints (the simulator's own sizes)
-    that overlap, or what SUMO itself reported. One contact counts once, however many steps
+    that overlap (:meth:`update`), or contacts someone else reports (:meth:`reported`: SUMO's
+    lane-based collisions, kept as a diagnostic). One contact counts once, however many steps
     it lasts; the same agent counts again only after it has been apart from the ego for
     ``separation_s``."""
 
@@ -109,15 +110,18 @@ class CollisionDetector:
         y_m: float,
         heading_rad: float,
         agents: Mapping[str, AgentState],
-        sumo_colliders: Iterable[str] = (),
         *,
         time_s: float,
     ) -> list[tuple[str, str]]:
-        """New collisions at this step as (agent_id, "vehicle" | "pedestrian")."""
-        touching = dict.fromkeys(self._touching(x_m, y_m, heading_rad, agents))
-        touching.update(dict.fromkeys(sumo_colliders))
+        """New collisions at this step (footprints) as (agent_id, "vehicle" | "pedestrian")."""
+        return self.reported(self._touching(x_m, y_m, heading_rad, agents), agents, time_s=time_s)
+
+    def reported(
+        self, agent_ids: Iterable[str], agents: Mapping[str, AgentState], *, time_s: float
+    ) -> list[tuple[str, str]]:
+        """The new ones among contacts with ``agent_ids`` at this step, as in :meth:`update`."""
         new: list[tuple[str, str]] = []
-        for agent_id in touching:
+        for agent_id in dict.fromkeys(agent_ids):
             last_s = self._last_contact_s.get(agent_id)
             if last_s is None or time_s - last_s >= self.separation_s - _TIME_EPS_S:
                 new.append((agent_id, _collision_kind(agents.get(agent_id))))

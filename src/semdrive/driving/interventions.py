@@ -2,9 +2,12 @@
 
 An intervention is what a safety driver of a real test car does when the system fails: take
 over when the car has left the road, has left its route (a wrong turn, the other carriageway)
-or has stood still with nothing ahead for too long, and hand back once the car is on its route
-again. Here the car is put back on the human's path at the place it had got to, heading along
-the path, at the human's speed there (at least walking pace, so a model that only stood still
+or has stood still for too long with nothing to wait for, and hand back once the car is on its
+route again. Standing counts towards "stuck" only while nothing excuses it (a red light, a
+road user ahead): an excuse pauses the count, and only motion restarts it, so a car that stands
+at a green light or on a clear road is stuck after ``stuck_s`` whatever passes by meanwhile.
+Here the car is put back on the human's path at the place it had got to, heading along the
+path, at the human's speed there (at least walking pace, so a model that only stood still
 gets going again); NVIDIA PilotNet's autonomy charges each intervention 6 s.
 """
 
@@ -60,6 +63,36 @@ class PathCursor:
         return here.x, here.y, math.atan2(b.y - a.y, b.x - a.x)
 
 
+class StuckTimer:
+    """Time a car has stood without an excuse, since it last moved.
+
+    Standing with an excuse (a red light, a leader) pauses the count; moving restarts it. Fires
+    once when the count reaches ``limit_s``."""
+
+    def __init__(self, limit_s: float) -> None:
+        self.limit_s = limit_s
+        self.idle_s = 0.0
+        self.idle = False
+        self._fired = False
+        self._last_s: float | None = None
+
+    def update(self, t: float, *, standing: bool, excused: bool) -> bool:
+        """True exactly once per standing spell, when its unexcused time reaches the limit;
+        ``idle`` (:attr:`idle`) says whether this step counted."""
+        dt = 0.0 if self._last_s is None else t - self._last_s
+        self._last_s = t
+        self.idle = standing and not excused
+        if not standing:
+            self.idle_s, self._fired = 0.0, False
+            return False
+        if self.idle:
+            self.idle_s += dt
+        if not self._fired and self.idle_s >= self.limit_s - 1e-6:
+            self._fired = True
+            return True
+        return False
+
+
 class SafetyDriver:
     """When to intervene (off the road, off the route, stuck) and where to put the car back.
 
@@ -76,16 +109,19 @@ class SafetyDriver:
 
     def _new_counters(self) -> None:
         self.off_route = EpisodeCounter(self.settings.off_route_min_s)
-        self.stuck = EpisodeCounter(self.settings.stuck_s)
+        self.stuck = StuckTimer(self.settings.stuck_s)
 
-    def check(self, t: float, *, off_road: bool, route_offset_m: float, standing: bool) -> str:
+    def check(
+        self, t: float, *, off_road: bool, route_offset_m: float, standing: bool, excused: bool
+    ) -> str:
         """The reason to intervene now ("off_road", "off_route", "stuck") or "".
 
         ``off_road``: the car has been off the drivable area for the configured time (the
         off-road detector fired); ``route_offset_m``: its distance from the route's lanes;
-        ``standing``: it stands with no red light and no road user ahead."""
+        ``standing``: it stands (below ``stuck_speed_mps``); ``excused``: a red light or a road
+        user ahead gives it a reason to."""
         off_route = self.off_route.update(route_offset_m > self.settings.off_route_m, t)
-        stuck = self.stuck.update(standing, t)
+        stuck = self.stuck.update(t, standing=standing, excused=excused)
         return "off_road" if off_road else "off_route" if off_route else "stuck" if stuck else ""
 
     def reset(self) -> VehicleState:

@@ -41,7 +41,15 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from semdrive.dataset.shards import SplitSpec
 from semdrive.driving.camera_view import CameraView
 from semdrive.driving.chapters import TestChapter, cut_chapter, read_test_chapters
-from semdrive.driving.drivers import REFERENCE_DRIVERS, ModelDriver, Reference, load_model_driver
+from semdrive.driving.drivers import (
+    COMMAND_DRIVERS,
+    REFERENCE_DRIVERS,
+    ModelDriver,
+    Reference,
+    command_driver,
+    load_model_driver,
+)
+from semdrive.driving.expert import ExpertDriver
 from semdrive.driving.harness import (
     ChapterDrive,
     DriveLog,
@@ -53,6 +61,7 @@ from semdrive.driving.pictures import DriveVideo, plot_chapter
 from semdrive.driving.pool import Outcome, crash_here, run_isolated
 from semdrive.driving.route_view import RouteView, planned_route
 from semdrive.driving.scores import ScoreConfig, total_metrics
+from semdrive.driving.vehicle import VehicleConfig
 from semdrive.experiment import log_run_metrics
 from semdrive.io import atomic_dir, write_json
 from semdrive.layout import DataLayout
@@ -121,10 +130,13 @@ def driver_name(cfg: DictConfig) -> str:
     """The folder name of a drive: the experiment's name, or the reference driver's."""
     if cfg.driver == "model":
         if "experiment" not in cfg:
-            raise ValueError("driver=model needs +experiment=<name> (or driver=human|sumo)")
+            raise ValueError(
+                "driver=model needs +experiment=<name> (or another driver=, conf/drive.yaml)"
+            )
         return str(cfg.experiment.name)
-    if cfg.driver not in REFERENCE_DRIVERS:
-        raise ValueError(f"driver must be model, human or sumo, not {cfg.driver!r}")
+    if cfg.driver not in (*REFERENCE_DRIVERS, *COMMAND_DRIVERS):
+        known = ", ".join(("model", *REFERENCE_DRIVERS, *COMMAND_DRIVERS))
+        raise ValueError(f"driver must be one of {known}, not {cfg.driver!r}")
     return str(cfg.driver)
 
 
@@ -146,6 +158,10 @@ def _driver(cfg: Mapping[str, Any]) -> Any:
         if key == "model":
             every = int(cfg["drive"]["perceive_every_n_steps"])
             _DRIVERS[key] = load_model_driver(OmegaConf.create(cfg), every)
+        elif key in COMMAND_DRIVERS:
+            _DRIVERS[key] = command_driver(key, cfg["drive"].get("clusters_file"))
+        elif key == "expert":
+            _DRIVERS[key] = ExpertDriver(VehicleConfig.from_config(cfg["drive"]["vehicle"]))
         else:
             _DRIVERS[key] = Reference(key)
     return _DRIVERS[key]
@@ -327,7 +343,11 @@ def _write_outputs(
     is_model = cfg.driver == "model"
     metrics = {
         "driver": name,
-        "kind": "model" if is_model else "reference",
+        "kind": "model"
+        if is_model
+        else "trivial"
+        if cfg.driver in COMMAND_DRIVERS
+        else "reference",
         "experiment": name if is_model else None,
         "seed": int(cfg.seed) if is_model else None,
         **scores,

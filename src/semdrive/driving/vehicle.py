@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from semdrive.sensors.can import curvature_for_wheel_deg, wheel_deg_for_curvature
+
 STRAIGHT_ARC_RAD = 1e-9  # below this heading change a step is integrated as a straight line
 
 
@@ -58,10 +60,8 @@ class VehicleState:
 def curvature_of_steering(
     steering_wheel_deg: float | np.ndarray, cfg: VehicleConfig
 ) -> float | np.ndarray:
-    """Path curvature (1/m, + = left) of a steering-wheel angle (the inverse of
-    ``sensors.can``: road-wheel angle = wheel angle / ratio, curvature = tan(road) / wheelbase)."""
-    road_wheel_rad = np.radians(np.asarray(steering_wheel_deg, dtype=float) / cfg.steering_ratio)
-    curvature = np.tan(road_wheel_rad) / cfg.wheelbase_m
+    """Path curvature (1/m, + = left) of a steering-wheel angle (``sensors.can``'s model)."""
+    curvature = curvature_for_wheel_deg(steering_wheel_deg, cfg.wheelbase_m, cfg.steering_ratio)
     return float(curvature) if np.ndim(curvature) == 0 else curvature
 
 
@@ -70,8 +70,7 @@ def steering_for_curvature(
 ) -> float | np.ndarray:
     """Steering-wheel angle (deg, + = left) that drives the given curvature, as ``sensors.can``
     derives the recorded angle from the recorded path."""
-    road_wheel_rad = np.arctan(cfg.wheelbase_m * np.asarray(curvature_1pm, dtype=float))
-    wheel_deg = np.degrees(road_wheel_rad) * cfg.steering_ratio
+    wheel_deg = wheel_deg_for_curvature(curvature_1pm, cfg.wheelbase_m, cfg.steering_ratio)
     return float(wheel_deg) if np.ndim(wheel_deg) == 0 else wheel_deg
 
 
@@ -134,7 +133,9 @@ def follow_drivelet(
 
     The prediction is where the human will be in one horizon, not where they are now: jumping
     to it at once would turn the wheel a second early and cut every corner (and brake a second
-    early). So the controller moves linearly toward it, ``dt / horizon`` of the way per step.
+    early). So the controller moves ``dt / horizon`` of the remaining way toward it per step: a
+    first-order lag with a time constant of about one horizon (not a linear ramp), which still
+    turns a little early, as the CAN steering already leads the path.
     """
     share = min(dt_s / cfg.command_horizon_s, 1.0)
     steering_target_deg = state.steering_wheel_deg + share * (

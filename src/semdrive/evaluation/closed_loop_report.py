@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from scipy.stats import permutation_test, rankdata, spearmanr
+from scipy.stats import t as t_dist
 
 from semdrive.driving.pictures import plot_chapters_grid
 from semdrive.driving.scores import EVENT_KINDS
@@ -32,28 +33,39 @@ log = logging.getLogger(__name__)
 
 #: The drive stage's per-chapter and total metrics, in metrics.json.
 METRICS = (
-    "route_completion_pct", "elapsed_s", "distance_m", "collisions_vehicle",
-    "collisions_pedestrian", "red_lights", "lane_departures", "off_road_s", "speeding_pct",
+    "route_completion_pct", "progress_with_resets_pct", "elapsed_s", "distance_m",
+    "collisions_vehicle", "collisions_pedestrian", "sumo_collision_reports", "red_lights",
+    "lane_departures", "off_route_episodes", "off_road_s", "idle_s", "speeding_pct",
     "jerk_p95_mps3", "lateral_accel_p95_mps2", "mean_speed_kmh", "human_mean_speed_kmh",
-    "speed_ratio", "interventions", "autonomy_pct", "driving_score", "infractions_per_km",
+    "speed_ratio", "interventions", "interventions_per_km", "autonomy_pct",
+    "autonomy_lane_centre_pct", "driving_score", "infractions_per_km",
 )  # fmt: skip
+#: Metrics given with the 95 % confidence half-width of their mean over the chapters.
+SPREAD_METRICS = ("route_completion_pct", "autonomy_pct", "driving_score")
 #: The closed-loop table's columns after ``Driver``: (header, metric).
 TABLE_COLUMNS = (
-    ("Completion %", "route_completion_pct"), ("Autonomy %", "autonomy_pct"),
-    ("Driving score", "driving_score"), ("Collisions veh", "collisions_vehicle"),
-    ("Collisions ped", "collisions_pedestrian"), ("Red lights", "red_lights"),
-    ("Lane departures", "lane_departures"), ("Off-road s", "off_road_s"),
-    ("Speeding %", "speeding_pct"), ("Jerk p95 m/s³", "jerk_p95_mps3"),
-    ("Lat. acc. p95 m/s²", "lateral_accel_p95_mps2"), ("Speed / human", "speed_ratio"),
+    ("Completion %", "route_completion_pct"), ("Completion CI ±", "route_completion_pct_ci"),
+    ("Progress with resets %", "progress_with_resets_pct"),
+    ("Autonomy %", "autonomy_pct"), ("Autonomy CI ±", "autonomy_pct_ci"),
+    ("Autonomy, 1 m lane rule %", "autonomy_lane_centre_pct"),
+    ("Driving score", "driving_score"), ("Score CI ±", "driving_score_ci"),
+    ("Interventions / km", "interventions_per_km"), ("Idle s", "idle_s"),
+    ("Collisions veh", "collisions_vehicle"), ("Collisions ped", "collisions_pedestrian"),
+    ("SUMO contact reports", "sumo_collision_reports"), ("Red lights", "red_lights"),
+    ("Lane departures", "lane_departures"), ("Off-route", "off_route_episodes"),
+    ("Off-road s", "off_road_s"), ("Speeding %", "speeding_pct"),
+    ("Jerk p95 m/s³", "jerk_p95_mps3"), ("Lat. acc. p95 m/s²", "lateral_accel_p95_mps2"),
+    ("Speed / human", "speed_ratio"),
     ("Chapters retried", "chapters_retried"), ("Chapters failed", "chapters_failed"),
 )  # fmt: skip
 #: What the drive stage's metrics.json says of the stage (beside the scores' ``total``).
 STAGE_METRICS = ("chapters_retried", "chapters_failed", "max_chapter_s")
 COUNT_COLUMNS = (
-    "Collisions veh", "Collisions ped", "Red lights", "Lane departures", "Chapters retried",
-    "Chapters failed",
+    "Collisions veh", "Collisions ped", "SUMO contact reports", "Red lights",
+    "Lane departures", "Off-route", "Chapters retried", "Chapters failed",
 )  # fmt: skip
-REFERENCE_ORDER = ("human", "sumo")
+REFERENCE_ORDER = ("human", "sumo", "expert")
+TRIVIAL_ORDER = ("stand_still", "constant", "blind_replay")
 #: Table II's open-loop columns (report.METRIC_COLUMNS' headers on the whole test set S).
 OPEN_LOOP_COLUMNS = {"A_delta": "S A_δ ↓", "A_v": "S A_v ↓"}
 CLOSED_LOOP_METRICS = ("autonomy_pct", "driving_score")
@@ -81,12 +93,27 @@ def read_drives(drive_dir: Path) -> pd.DataFrame:
         }
         row.update({m: total.get(m, math.nan) for m in METRICS})
         row.update({m: metrics.get(m, math.nan) for m in STAGE_METRICS})
+        chapters = list(metrics.get("chapters", {}).values())
+        row.update({f"{m}_ci": _ci_half_width([c.get(m) for c in chapters])
+                    for m in SPREAD_METRICS})  # fmt: skip
         rows.append(row)
     log.info("closed loop: %d drives in %s, %d folders without metrics.json skipped",
              len(rows), drive_dir, skipped)  # fmt: skip
-    columns = ["driver", "kind", "experiment", "seed", "folder", *METRICS, *STAGE_METRICS]
+    spreads = [f"{m}_ci" for m in SPREAD_METRICS]
+    numbers = [*METRICS, *STAGE_METRICS, *spreads]
+    columns = ["driver", "kind", "experiment", "seed", "folder", *numbers]
     frame = pd.DataFrame(rows, columns=columns)
-    return frame.astype({m: float for m in (*METRICS, *STAGE_METRICS)})
+    return frame.astype(dict.fromkeys(numbers, float))
+
+
+def _ci_half_width(values: Sequence[float | None]) -> float:
+    """Half-width of the 95 % confidence interval of the mean over chapters (Student's t);
+    NaN with fewer than two chapters."""
+    x = np.asarray([v for v in values if v is not None], dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size < 2:
+        return math.nan
+    return float(t_dist.ppf(0.975, x.size - 1) * x.std(ddof=1) / math.sqrt(x.size))
 
 
 def _model_name(row: pd.Series) -> str:
@@ -96,14 +123,18 @@ def _model_name(row: pd.Series) -> str:
 
 
 def _ordered(drives: pd.DataFrame, order: Sequence[str]) -> pd.DataFrame:
-    """References first (human, sumo, then others), then models in ``order``, unknown last."""
+    """References first (human, sumo, then others), the trivial drivers next, then models in
+    ``order``, unknown last."""
     rank = {name: k for k, name in enumerate(order)}
 
     def key(row: pd.Series) -> tuple[int, int, str]:
-        if row["kind"] == "reference":
-            ref = REFERENCE_ORDER.index(row["driver"]) if row["driver"] in REFERENCE_ORDER else 99
-            return (0, ref, str(row["driver"]))
-        return (1, rank.get(_model_name(row), len(rank)), str(row["driver"]))
+        for group, (kind, names) in enumerate(
+            (("reference", REFERENCE_ORDER), ("trivial", TRIVIAL_ORDER))
+        ):
+            if row["kind"] == kind:
+                at = names.index(row["driver"]) if row["driver"] in names else 99
+                return (group, at, str(row["driver"]))
+        return (2, rank.get(_model_name(row), len(rank)), str(row["driver"]))
 
     keys = [key(row) for _, row in drives.iterrows()]
     positions = sorted(range(len(keys)), key=keys.__getitem__)
@@ -354,6 +385,34 @@ def _copy_video(drives: pd.DataFrame, reports_dir: Path) -> Path | None:
     return None
 
 
+FLOOR_DRIVERS = ("stand_still", "constant")
+
+
+def floors_text(drives: pd.DataFrame) -> str:
+    """Whether every model beats the floors (stand-still, the constant training mean) on both
+    autonomy and driving score: the check that the scores rank drivers at all."""
+    floors = drives[drives["driver"].isin(FLOOR_DRIVERS)]
+    models = drives[drives["kind"] == "model"]
+    if floors.empty or models.empty:
+        return "Floors: not measured (no stand-still or constant drive, or no model drive)."
+    best = {m: float(floors[m].max()) for m in CLOSED_LOOP_METRICS}
+    below = [
+        f"{_model_name(row)} ({', '.join(m for m in CLOSED_LOOP_METRICS if not row[m] > best[m])})"
+        for _, row in models.iterrows()
+        if not all(row[m] > best[m] for m in CLOSED_LOOP_METRICS)
+    ]
+    floor_text = ", ".join(
+        f"{r.driver}: autonomy {r.autonomy_pct:.1f} %, driving score {r.driving_score:.2g}"
+        for r in floors.itertuples()
+    )
+    if not below:
+        return f"Floors ({floor_text}): every one of the {len(models)} models scores above them."
+    return (
+        f"Floors ({floor_text}): {len(below)} of the {len(models)} models do not score above "
+        f"them: {'; '.join(below)}."
+    )
+
+
 def _chapters_text(drives: pd.DataFrame) -> str:
     """What was driven: the chapter cut (``drive.max_chapter_s``) and the chapters whose
     simulator process died (retried once; failed twice: left out of that driver's scores)."""
@@ -392,16 +451,27 @@ def write_closed_loop(
     text = [
         "# Closed-loop driving\n",
         "Each driver drove the test chapters in the simulator: the models, the recorded human "
-        "replayed and SUMO's own driver on the same route. Completion and autonomy in % of "
-        "the route and of the time without intervention; off-road in seconds; speeding: share "
-        "of time above the limit; jerk and lateral acceleration: 95th percentiles; speed / "
-        "human: mean speed over the human's on the same chapters.\n",
+        "replayed, SUMO's own driver on the same route, and three floors that see nothing "
+        "(stand-still, the constant training-mean command, the human's CAN replayed by "
+        "place), through the same steering and speed commands as the models. Completion (CARLA "
+        "leaderboard): % of the route driven before the first intervention, its mean over the "
+        "chapters with the 95 % confidence half-width over them (CI ±); progress with resets: "
+        "% of the route reached at all. Autonomy (PilotNet): % of the time, each intervention "
+        "charged 6 s and idle time (standing with no light or road user to wait for) charged "
+        "whole; the 1 m lane rule charges instead every time the car got more than 1 m off "
+        "the lane centre. Driving score: completion times a penalty factor per intervention "
+        "and CARLA's per infraction (`drive.score.penalties` of conf/drive.yaml). "
+        "Collisions are footprint contacts; SUMO's lane-based contact reports "
+        "are listed as a diagnostic only. Off-road in seconds; speeding: share of the moving "
+        "time above the limit; jerk and lateral acceleration: 95th percentiles, reset steps "
+        "left out; speed / human: mean speed over the human's at the same places.\n",
     ]
     if drives.empty:
         text.append(f"Not measured: no drive with a metrics.json in {drive_dir}.\n")
     else:
         text.append(_markdown_table(table) + "\n")
         text.append(_chapters_text(drives) + "\n")
+        text.append(floors_text(drives) + "\n")
     correlation = open_vs_closed(open_loop, drives)
     text += [_correlation_text(correlation) + "\n", most_common_failure(drives) + "\n"]
     if figure is not None:

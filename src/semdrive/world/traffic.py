@@ -128,11 +128,12 @@ def _write_vtypes(
 ) -> None:
     """Background and ego vehicle types; SUMO fills the vClass defaults (size, speed).
 
-    With ``edge_data`` SUMO also records every edge's mean speed per minute (probe data)."""
+    With ``edge_data`` SUMO also records every edge's mean speed per 10 s (probe data; fine
+    enough that the minutes of held-out chapters can be left out, `world.probes`)."""
     lines = ["<additional>"]
     if edge_data is not None:
         lines.append(
-            f'    <edgeData id="probe" file={quoteattr(str(edge_data.resolve()))} period="60"'
+            f'    <edgeData id="probe" file={quoteattr(str(edge_data.resolve()))} period="10"'
             ' excludeEmpty="true"/>'
         )
     for kind, vclass in VEHICLE_CLASSES.items():
@@ -397,6 +398,13 @@ class Simulation:
         """Insert the vehicles and persons due (vehicles keep clear of the ego)."""
         self.demand.spawn_due(now, self.ego.xy)
         self.pedestrians.spawn_due(now)
+
+    def follow_ego(self, x_m: float, y_m: float) -> None:
+        """Where the ego is when someone else moves it (the closed loop): the pedestrians'
+        bubble and the vehicles' spawn clearance follow it there, as they follow the recorded
+        ego through :meth:`frames`."""
+        self.ego.xy = (x_m, y_m)
+        self.pedestrians.centre_xy = (x_m, y_m)
 
     def advance(self, i: int) -> None:
         """One step of SUMO to step ``i``, with the demand's housekeeping around it."""
