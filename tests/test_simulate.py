@@ -13,6 +13,7 @@ import pytest
 from semdrive.config import load_config, to_dict
 from semdrive.recording.reader import read_recordings, route_info
 from semdrive.world.plausibility import plausibility_report
+from semdrive.world.probes import ProbeRun, free_flow_table, probe_run
 
 
 def test_tiny_world_writes_drive360_recordings(tiny_world: Path) -> None:
@@ -67,3 +68,30 @@ def test_simulation_is_deterministic_for_a_seed(tmp_path: Path) -> None:
     simulate_world(world, tmp_path / "b", workers=1)
     a, b = (tmp_path / x / "recordings" / "countryside_00" for x in "ab")
     assert _digest(a) == _digest(b)
+
+
+def _edge_data(path: Path, minutes: dict[tuple[float, float], float]) -> Path:
+    """A SUMO edgeData file: way 77's one edge at the given speed (m/s) per interval."""
+    intervals = "".join(
+        f'<interval begin="{b}" end="{e}" id="probe">'
+        f'<edge id="77#0" speed="{v}" occupancy="1.0" sampledSeconds="30"/></interval>'
+        for (b, e), v in minutes.items()
+    )
+    path.write_text(f"<meandata>{intervals}</meandata>")
+    return path
+
+
+def test_no_held_out_chapter_feeds_the_free_flow_speeds(tmp_path: Path) -> None:
+    splits = {"val": ["r_val"], "test": ["r_train:1"]}
+    # r_train's chapter 1 (SUMO 80-140 s: 20 s warm-up, 60 s chapters) drove at 30 m/s,
+    # the rest of its run at 10 m/s; the held-out route r_val drove at 20 m/s throughout
+    own = _edge_data(tmp_path / "train.xml", {(20, 80): 10.0, (80, 140): 30.0, (140, 200): 10.0})
+    held = _edge_data(tmp_path / "val.xml", {(20, 80): 20.0})
+    run = probe_run(own, "r_train", 3, 60.0, 20.0, splits)
+    assert run is not None and run.excluded_s == ((80.0, 140.0),)
+    assert probe_run(held, "r_val", 1, 60.0, 20.0, splits) is None
+    table = free_flow_table([run])
+    assert table.free_flow_kmh.tolist() == [36.0]  # 10 m/s only
+    assert table.sampled_s.tolist() == [60.0]
+    # without the splits every minute counts
+    assert free_flow_table([ProbeRun(own)]).free_flow_kmh.iloc[0] == pytest.approx(60.0)

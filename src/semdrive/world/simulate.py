@@ -11,6 +11,7 @@ one simulation per process) and appears only when it is complete.
 from __future__ import annotations
 
 import logging
+import math
 import multiprocessing as mp
 import pickle
 import shutil
@@ -42,9 +43,10 @@ from semdrive.world.ground_truth import (
 from semdrive.world.network import net_to_lonlat
 from semdrive.world.osm_sources import MapSource, prepare_map
 from semdrive.world.path import SmoothPath, smooth_path
-from semdrive.world.probes import free_flow_table
+from semdrive.world.probes import free_flow_table, probe_run
 from semdrive.world.state import WorldFrame
 from semdrive.world.traffic import count_red_light_crossings, edge_data_path, simulate_route
+from semdrive.world.traffic_settings import TrafficSettings
 
 log = logging.getLogger(__name__)
 
@@ -354,9 +356,21 @@ def simulate_world(world: dict[str, Any], out_dir: Path | str, workers: int = 2)
         with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
             results = list(pool.imap_unordered(simulate_one_route, jobs))
     results.sort(key=lambda r: r["route"])
+    splits = (world.get("pipeline") or {}).get("splits")
+    recording_start_s = TrafficSettings.from_config(world.get("traffic") or {}).warmup_s
     for name, source in sources.items():
-        runs = [edge_data_path(source, r["name"]) for r in world["routes"] if r["map"] == name]
-        write_csv(free_flow_table(runs), maps_root / f"{name}.freeflow.csv")
+        runs = []
+        for r in world["routes"]:
+            if r["map"] != name:
+                continue
+            chapter_s = float(r.get("chapter_s", r["duration_s"]))
+            n_chapters = math.ceil(float(r["duration_s"]) / chapter_s)
+            path = edge_data_path(source, r["name"])
+            runs.append(
+                probe_run(path, r["name"], n_chapters, chapter_s, recording_start_s, splits)
+            )
+        table = free_flow_table(run for run in runs if run is not None)
+        write_csv(table, maps_root / f"{name}.freeflow.csv")
     finished = time.perf_counter()
     summary = {
         "world": world["name"],
