@@ -10,7 +10,9 @@ shards_dir: ${data_dir}/shards
 samples_dir: ${data_dir}/samples   # the same samples as arrays, where they serve the frame step
 name: gbm_semantic                 # the experiment name of its MLflow run and report row
 can_speed: false                   # true (gbm_semantic_can): + the CAN speed at t, an upper
-                                   # reference that sees what a camera infers from motion
+                                   # reference with an input no network has
+last_step_only: false              # true (gbm_semantic_t): n_t at t only, as the networks'
+                                   # semantic branch reads it (not its K steps)
 training_size: ${world.name}      # the size tag the report selects runs by
 # neighbouring frames are near-duplicates; the test as the evaluate stage: one per second
 train_every_n_frames: ${world.pipeline.every_n_frames.train}

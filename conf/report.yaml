@@ -7,7 +7,7 @@ defaults:
 data_dir: data/${world.name}
 training_size: ${world.name}      # the training size whose runs are reported
 experiments: [xu2017, hecker2018, camera, render, maps_only, semantic, segmask, attention,
-  humanlike, full, gbm_semantic, gbm_semantic_can]   # table rows, in this order; missing
+  humanlike, full, gbm_semantic, gbm_semantic_t, gbm_semantic_can]   # table rows, in order;
   # runs are left out (gbm_*: `semdrive baseline`, the non-neural rows)
 evaluation_dir: ${data_dir}/evaluation
 clusters: ${evaluation_dir}/drivelet_clusters.json   # also gives the constant baseline's mean

@@ -179,7 +179,10 @@ def evaluated(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> di
         metrics[experiment] = fitted[experiment]["seed0"]["metrics"]
     from semdrive.evaluation.baseline import run_baseline  # the non-neural row
 
-    for name, can_speed in (("gbm_semantic", False), ("gbm_semantic_can", True)):
+    for name, can_speed, last_step_only in (
+        ("gbm_semantic", False, False), ("gbm_semantic_t", False, True),
+        ("gbm_semantic_can", True, False),
+    ):  # fmt: skip
         metrics[name] = run_baseline(
             load_config(
                 "baseline",
@@ -188,6 +191,7 @@ def evaluated(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> di
                     f"data_dir={tiny_shards}",
                     f"name={name}",
                     f"can_speed={can_speed}",
+                    f"last_step_only={last_step_only}",
                     f"out_dir={tmp / 'eval' / name}",
                     f"evaluation.clusters={clusters}",
                     f"mlflow.tracking_uri={tracking_uri}",
@@ -267,7 +271,8 @@ def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated:
     table = pd.read_csv(out / "results.csv")
     # conf/report.yaml's order, then the constant prediction of the training mean
     assert list(table.Model) == [
-        "camera", "attention", "gbm_semantic", "gbm_semantic_can", "constant (training mean)"
+        "camera", "attention", "gbm_semantic", "gbm_semantic_t", "gbm_semantic_can",
+        "constant (training mean)",
     ]  # fmt: skip
     predictions = pd.read_parquet(evaluated["dir"] / "eval/camera/seed0/predictions.parquet")
     mean_kmh = json.loads((evaluated["dir"] / "clusters.json").read_text())["mean"][1]
@@ -347,6 +352,12 @@ def test_gradient_boosting_baseline_scores_the_test_split_like_a_model(
     width = int(run.data.params["feature_width"])
     assert int(can_run.data.params["feature_width"]) == width + 1
     assert can_run.data.params["can_speed"] == "True" and run.data.params["can_speed"] == "False"
+    # like the networks' semantic branch: n_t at t only, a K-th of the width
+    at_t = json.loads((runs / "gbm_semantic_t.json").read_text())
+    at_t_run = mlflow.MlflowClient(evaluated["tracking_uri"]).get_run(at_t["mlflow_run_id"])
+    history = int(load_config("baseline", ["world=tiny"]).world.pipeline.history)
+    assert history > 1 and int(at_t_run.data.params["feature_width"]) * history == width
+    assert "an input no network has" in can_run.data.tags["paper_model_id"]
 
 
 def test_dvc_pipeline_fits_every_experiment() -> None:

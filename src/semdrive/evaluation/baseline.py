@@ -4,9 +4,11 @@ Next to the constant training mean (the floor), a row a network should at least 
 scikit-learn ``HistGradientBoostingRegressor`` per predicted value (steering and speed at
 t+1, t+2, t+3 s) on the K steps of the semantic map vector n_t of each training sample, the
 input of the paper's semantic map branch and nothing else (no camera, no render, no CAN).
-With ``can_speed`` the CAN speed at t is added (``gbm_semantic_can``): an upper reference
-that sees what a camera model has to infer from its K frames of motion. Each row is fitted
-on the training split, scored on the test split exactly as the networks are
+With ``last_step_only`` it reads n_t at t alone (``gbm_semantic_t``), as the networks'
+semantic branch does: the K steps of smoothed matched positions also carry speed. With
+``can_speed`` the CAN speed at t is added (``gbm_semantic_can``): an upper reference that
+sees an input no network has (a camera model has to infer it from its K frames of motion).
+Each row is fitted on the training split, scored on the test split exactly as the networks are
 (:func:`semdrive.evaluation.metrics.evaluation_metrics` on the same prediction table), and
 logged to MLflow as one more experiment (``tags.experiment``), so ``semdrive report`` lists
 it like any model.
@@ -37,14 +39,16 @@ MODEL_PARTS = {"semantic_map": True}  # the report's part columns (ImitationModu
 
 
 def _samples(
-    batches: Any, limit: int | None = None, can_speed: bool = False
+    batches: Any, limit: int | None = None, can_speed: bool = False, last_step_only: bool = False
 ) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]]]:
     """(inputs (N, K*F [+ 1]), human drivelets (N, 3, 2) in real units, metas) of a loader;
-    with ``can_speed`` the last input column is the CAN speed (km/h) at t."""
+    with ``last_step_only`` the inputs are n_t at t alone (N, F [+ 1]); with ``can_speed``
+    the last input column is the CAN speed (km/h) at t."""
     features, targets, metas = [], [], []
     n = 0
     for batch in batches:
-        x = batch["features"].reshape(len(batch["features"]), -1).numpy()
+        steps = batch["features"][:, -1:] if last_step_only else batch["features"]  # t is last
+        x = steps.reshape(len(steps), -1).numpy()
         if can_speed:  # the shards' meta carries the CAN values at t ("current")
             speed = np.asarray([m["current"][1] for m in batch["meta"]], dtype=x.dtype)
             x = np.column_stack([x, speed])
@@ -83,6 +87,14 @@ class GradientBoostingDriver:
         return np.stack([m.predict(x) for m in self.models], axis=1).reshape(-1, *self.shape)
 
 
+def inputs_text(can_speed: bool, last_step_only: bool) -> str:
+    """What a baseline row reads, for Table II's "Paper id" cell (the paper has no such row)."""
+    text = "n_t at t only" if last_step_only else "n_t, K steps"
+    if can_speed:
+        text += ", + the current CAN speed: an input no network has"
+    return f"- ({text})"
+
+
 def run_baseline(cfg: DictConfig) -> dict[str, dict[str, float]]:
     """Fit on the training split, score the test split, write and log the metrics."""
     started = time.perf_counter()
@@ -95,8 +107,10 @@ def run_baseline(cfg: DictConfig) -> dict[str, dict[str, float]]:
         train_every_n_frames=int(cfg.train_every_n_frames),
     )
     every = int(cfg.train_every_n_frames)
-    can = bool(cfg.can_speed)
-    x, y, _ = _samples(train.split_dataloader("train", every), cfg.get("max_train_samples"), can)
+    can, last = bool(cfg.can_speed), bool(cfg.last_step_only)
+    x, y, _ = _samples(
+        train.split_dataloader("train", every), cfg.get("max_train_samples"), can, last
+    )
     gbm = OmegaConf.to_container(cfg.gbm, resolve=True)
     driver = GradientBoostingDriver(**gbm).fit(x, y)
     fitted = time.perf_counter()
@@ -104,7 +118,7 @@ def run_baseline(cfg: DictConfig) -> dict[str, dict[str, float]]:
         cfg.shards_dir, batch_size=256, renders=(), camera=False,
         samples_dir=cfg.get("samples_dir"), test_every_n_frames=int(cfg.test_every_n_frames),
     )  # fmt: skip
-    x_test, human, metas = _samples(test.test_dataloader(), can_speed=can)
+    x_test, human, metas = _samples(test.test_dataloader(), can_speed=can, last_step_only=last)
     subsets = list(cfg.evaluation.subsets)
     table = sorted_table(
         [pd.DataFrame(prediction_columns(metas, human, driver.predict(x_test), subsets))]
@@ -120,7 +134,7 @@ def run_baseline(cfg: DictConfig) -> dict[str, dict[str, float]]:
     mlflow.set_experiment(cfg.mlflow.experiment_name)
     tags = {
         "experiment": str(cfg.name),
-        "paper_model_id": "-",
+        "paper_model_id": inputs_text(can, last),
         "size": str(cfg.training_size),
         "world": str(cfg.world.name),
         "data_dir": str(cfg.data_dir),
@@ -130,14 +144,16 @@ def run_baseline(cfg: DictConfig) -> dict[str, dict[str, float]]:
     }
     with mlflow.start_run(run_name=str(cfg.name), tags=tags) as run:
         mlflow.log_params({f"gbm.{k}": v for k, v in gbm.items()})
-        mlflow.log_params({"train_samples": len(x), "feature_width": x.shape[1], "can_speed": can})
+        mlflow.log_params({"train_samples": len(x), "feature_width": x.shape[1],
+                           "can_speed": can, "last_step_only": last})  # fmt: skip
         mlflow.log_metrics(flat_metrics(metrics))
         run_id = run.info.run_id
     with atomic_dir(cfg.out_dir) as tmp:
         table.to_parquet(tmp / "predictions.parquet", index=False)
         write_json(metrics, tmp / "metrics.json")
         write_json(  # what the report's row shows of the model (as a network's training.json)
-            {"experiment": str(cfg.name), "paper_model_id": "-", "model_parts": MODEL_PARTS,
+            {"experiment": str(cfg.name), "paper_model_id": inputs_text(can, last),
+             "model_parts": MODEL_PARTS,
              "seed": int(gbm.get("random_state", 0)), "train_samples": len(x)},
             tmp / "training.json",
         )  # fmt: skip
