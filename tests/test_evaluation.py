@@ -165,12 +165,14 @@ def test_table_two_reports_the_mean_and_spread_over_seeds() -> None:
     assert "| 12 ± 2 " in markdown and "| 9 " in markdown
 
 
-def test_claims_hold_only_beyond_the_seeds_spread() -> None:
-    from semdrive.evaluation.report import claim_verdicts
+def test_claims_are_judged_by_welchs_t_test_over_the_seeds() -> None:
+    from scipy.stats import ttest_ind
 
-    def row(model: str, a_delta: float, spread: float, h: float = 30.0) -> dict:
-        return {"Model": model, "S A_δ ↓": a_delta, "S A_δ ↓ ±": spread, "S A_v ↓": 100.0,
-                "S A_v ↓ ±": None, "S H ↑": h, "S H ↑ ±": 1.0}  # fmt: skip
+    from semdrive.evaluation.report import claim_verdicts, welch
+
+    def row(model: str, a_delta: float, spread: float, h: float = 30.0, seeds: int = 3) -> dict:
+        return {"Model": model, "Seeds": seeds, "S A_δ ↓": a_delta, "S A_δ ↓ ±": spread,
+                "S A_v ↓": 100.0, "S A_v ↓ ±": None, "S H ↑": h, "S H ↑ ±": 1.0}  # fmt: skip
 
     table = pd.DataFrame(
         [row("camera", 1000.0, 30.0), row("semantic", 900.0, 40.0, h=30.0),
@@ -178,15 +180,23 @@ def test_claims_hold_only_beyond_the_seeds_spread() -> None:
     )  # fmt: skip
     verdicts = {v["claim"]: v for v in claim_verdicts(table)}
     steering = verdicts["maps improve steering over the camera only"]
-    assert steering["models"] == "semantic vs camera"  # the best map model
+    assert steering["models"] == "semantic vs camera" and steering["seeds"] == "3 vs 3"
     assert steering["improvement"] == pytest.approx(100.0)
-    assert steering["spread"] == pytest.approx(50.0) and steering["verdict"] == "holds"
-    assert verdicts["maps improve speed over the camera only"]["verdict"] == "one seed: no spread"
+    assert steering["p"] < 0.05 and steering["verdict"] == "holds"
+    assert steering["ci_low"] > 0 and steering["ci_low"] < 100.0 < steering["ci_high"]
+    assert verdicts["maps improve speed over the camera only"]["verdict"] == "one seed: no test"
     gan = verdicts["the GAN raises human-likeness"]
-    assert gan["improvement"] == pytest.approx(1.0) and gan["verdict"] == "within the seeds' spread"
-    table.loc[table.Model == "humanlike", "S H ↑"] = 27.0
+    assert gan["improvement"] == pytest.approx(1.0) and gan["verdict"] == "undecided"
+    table.loc[table.Model == "humanlike", "S H ↑"] = 25.0
     gan = {v["claim"]: v for v in claim_verdicts(table)}["the GAN raises human-likeness"]
-    assert gan["verdict"] == "does not hold"
+    assert gan["verdict"] == "opposite" and gan["ci_high"] < 0
+    # the test from the seeds' summary equals scipy's on the seeds themselves
+    a, b = np.array([1.0, 2.0, 4.0, 3.5, 2.2]), np.array([0.5, 0.1, 1.9])
+    p, low, high = welch(a.mean(), a.std(ddof=1), 5, b.mean(), b.std(ddof=1), 3)
+    exact = ttest_ind(a, b, equal_var=False)
+    assert p == pytest.approx(exact.pvalue)
+    ci = exact.confidence_interval(0.95)
+    assert (low, high) == pytest.approx((ci.low, ci.high))
     # a metric a small world could not measure (no samples) gives no verdict, not an error
     table.loc[table.Model == "camera", "S A_δ ↓"] = None
     claims = {v["claim"] for v in claim_verdicts(table)}
@@ -209,3 +219,21 @@ def test_the_upper_reference_adds_the_can_speed_at_t() -> None:
     assert x.shape == (2, 6) and y.shape == (2, 3, 2) and len(metas) == 2
     assert x_can.shape == (2, 7) and x_can[:, -1].tolist() == [31.0, 47.5]
     assert (x_can[:, :6] == x).all()
+
+
+def test_the_gan_discriminator_section_reads_each_epochs_held_out_accuracy() -> None:
+    from semdrive.evaluation.report import EvaluatedRun, discriminator_rows
+
+    def run(seed: str, accuracies: list[float]) -> EvaluatedRun:
+        history = [{"epoch": k, "val_loss": 0.3, "val_d_accuracy": a}
+                   for k, a in enumerate(accuracies)]  # fmt: skip
+        return EvaluatedRun("humanlike", seed, {}, {"history": history}, Path("."))
+
+    runs = {
+        "humanlike": [run("0", [0.6, 0.7, 0.8]), run("1", [0.5, 0.9])],
+        "semantic": [EvaluatedRun("semantic", "0", {}, {"history": [{"epoch": 0}]}, Path("."))],
+    }
+    rows = discriminator_rows(runs)
+    assert [(r["seed"], r["val accuracy per epoch"], r["within 0.55-0.85"]) for r in rows] == [
+        ("0", "0.60 0.70 0.80", "yes"), ("1", "0.50 0.90", "no")
+    ]  # fmt: skip

@@ -14,6 +14,7 @@ _target_: semdrive.training.imitation.ImitationModule
 lr: 1.0e-3
 warmup_fraction: 0.05       # linear warm-up over this share of the planned steps,
 min_lr_factor: 0.05         # then a half cosine down to this share of lr
+gradient_clip_val: 1.0      # max gradient norm, the same for every model (the GAN's too)
 
 net:
   _target_: semdrive.models.driving.DrivingModel

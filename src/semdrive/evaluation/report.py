@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +25,8 @@ import matplotlib.pyplot as plt  # headless: matplotlib picks the Agg backend it
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig, OmegaConf
+from scipy.stats import t as t_dist
+from scipy.stats import ttest_ind_from_stats
 
 from semdrive.config import size_tag
 from semdrive.evaluation.closed_loop_report import write_closed_loop
@@ -172,6 +175,41 @@ def _budget_markdown(rows: list[dict[str, Any]]) -> str:
     )
 
 
+#: Where a GAN's held-out discriminator accuracy shows a game: better than chance, not won.
+PLAYING_ACCURACY = (0.55, 0.85)
+
+
+def discriminator_rows(runs: dict[str, Sequence[EvaluatedRun]]) -> list[dict[str, Any]]:
+    """Each GAN run's held-out discriminator accuracy per epoch (``val_d_accuracy`` of its
+    training history) and whether every epoch stayed within :data:`PLAYING_ACCURACY`."""
+    low, high = PLAYING_ACCURACY
+    rows = []
+    for name, seed_runs in runs.items():
+        for run in seed_runs:
+            curve = [h["val_d_accuracy"] for h in run.training.get("history", [])
+                     if "val_d_accuracy" in h]  # fmt: skip
+            if curve:
+                rows.append({
+                    "model": name, "seed": run.seed,
+                    "val accuracy per epoch": " ".join(f"{a:.2f}" for a in curve),
+                    f"within {low}-{high}": "yes" if all(low <= a <= high for a in curve)
+                    else "no",
+                })  # fmt: skip
+    return rows
+
+
+def _discriminator_markdown(rows: list[dict[str, Any]]) -> str:
+    if not rows:
+        return ""
+    return (
+        "\n\n## The GAN's discriminator\n\nHeld-out (validation) accuracy of the human-vs-model "
+        "drivelet discriminator after each epoch: 0.5 is a discriminator that cannot tell, 1.0 "
+        "one that has won; between 0.55 and 0.85 the two networks play.\n\n"
+        + pd.DataFrame(rows).to_markdown(index=False, disable_numparse=True)
+        + "\n"
+    )
+
+
 @dataclass(frozen=True)
 class Claim:
     """A claim of the paper as a comparison of two Table II cells: the best of ``better``
@@ -190,10 +228,10 @@ CLAIMS = (
     Claim("maps improve steering over the camera only", MAP_MODELS, "camera", "S A_δ ↓", False),
     Claim("maps improve speed over the camera only", MAP_MODELS, "camera", "S A_v ↓", False),
     Claim("the camera-free model fails on speed", ("camera",), "maps_only", "S A_v ↓", False),
-    Claim(
+    Claim(  # against segmask: the same masks and budget, without the attention
         "attention improves speed near traffic lights",
         ("attention",),
-        "semantic",
+        "segmask",
         "near_traffic_light within 1 m/s %",
         True,
     ),
@@ -202,10 +240,25 @@ CLAIMS = (
 )
 
 
+def welch(
+    mean_a: float, std_a: float, n_a: int, mean_b: float, std_b: float, n_b: int
+) -> tuple[float, float, float]:
+    """Welch's t-test of mean_a - mean_b over seeds: (two-sided p, 95 % confidence interval of
+    the difference, low and high), Welch-Satterthwaite degrees of freedom."""
+    p = float(ttest_ind_from_stats(mean_a, std_a, n_a, mean_b, std_b, n_b, equal_var=False).pvalue)
+    va, vb = std_a**2 / n_a, std_b**2 / n_b
+    se = math.sqrt(va + vb)
+    dof = (va + vb) ** 2 / (va**2 / (n_a - 1) + vb**2 / (n_b - 1)) if se > 0 else 1.0
+    half = float(t_dist.ppf(0.975, dof)) * se
+    diff = mean_a - mean_b
+    return p, diff - half, diff + half
+
+
 def claim_verdicts(table: pd.DataFrame) -> list[dict[str, Any]]:
-    """Each claim of ``CLAIMS`` judged on the table's means and seed spreads: ``holds``,
-    ``does not hold`` (the opposite, beyond the spread), ``within the seeds' spread``, or
-    ``one seed: no spread`` (the difference alone says nothing about significance)."""
+    """Each claim of ``CLAIMS`` judged by Welch's t-test over the two models' seeds:
+    ``holds`` (p < 0.05 in the claimed direction), ``opposite`` (p < 0.05 the other way),
+    ``undecided``, or ``one seed: no test``. ``improvement`` and its confidence interval
+    (``ci_low``, ``ci_high``) are signed so that positive is the claimed direction."""
     rows = table.set_index("Model")
     verdicts = []
     for claim in CLAIMS:
@@ -221,20 +274,24 @@ def claim_verdicts(table: pd.DataFrame) -> list[dict[str, Any]]:
         # the best of the candidate models is the one the claim is about
         a = max(present, key=lambda m: sign * float(rows.at[m, column]))
         b = claim.than
-        diff = sign * (float(rows.at[a, column]) - float(rows.at[b, column]))
-        spreads = [rows.at[m, f"{column} ±"] for m in (a, b)]
-        if any(v is None or pd.isna(v) for v in spreads):
-            verdict, spread = "one seed: no spread", float("nan")
+        means = [float(rows.at[m, column]) for m in (a, b)]
+        diff = sign * (means[0] - means[1])
+        stds = [rows.at[m, f"{column} ±"] for m in (a, b)]
+        seeds = [int(rows.at[m, "Seeds"]) for m in (a, b)]
+        p = low = high = float("nan")
+        if any(v is None or pd.isna(v) for v in stds) or min(seeds) < 2:
+            verdict = "one seed: no test"
         else:
-            spread = float(np.hypot(*spreads))
+            p, low, high = welch(means[0], float(stds[0]), seeds[0],
+                                 means[1], float(stds[1]), seeds[1])  # fmt: skip
+            low, high = sorted((sign * low, sign * high))
             verdict = (
-                "holds" if diff > spread
-                else "does not hold" if diff < -spread
-                else "within the seeds' spread"
+                "undecided" if not p < 0.05 else "holds" if diff > 0 else "opposite"
             )  # fmt: skip
         verdicts.append(
             {"claim": claim.text, "models": f"{a} vs {b}", "column": column, "improvement": diff,
-             "spread": spread, "verdict": verdict}
+             "ci_low": low, "ci_high": high, "p": p, "seeds": f"{seeds[0]} vs {seeds[1]}",
+             "verdict": verdict}
         )  # fmt: skip
     return verdicts
 
@@ -245,15 +302,17 @@ def _claims_markdown(verdicts: list[dict[str, Any]]) -> str:
     lines = [
         "\n\n## The paper's claims\n",
         "Improvement of the first model over the second (positive = in the claimed direction), "
-        "against the seeds' spread (sqrt of the sum of both standard deviations squared).\n",
-        "| claim | models | column | improvement | spread | verdict |",
-        "|---|---|---|---|---|---|",
+        "with the 95 % confidence interval and the two-sided p of Welch's t-test over the "
+        "seeds: holds or opposite at p < 0.05, else undecided.\n",
+        "| claim | models | seeds | column | improvement | 95 % CI | p | verdict |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for v in verdicts:
-        spread = "" if pd.isna(v["spread"]) else f"{v['spread']:.4g}"
+        ci = "" if pd.isna(v["ci_low"]) else f"[{v['ci_low']:.4g}, {v['ci_high']:.4g}]"
+        p = "" if pd.isna(v["p"]) else f"{v['p']:.3g}"
         lines.append(
-            f"| {v['claim']} | {v['models']} | {v['column']} | {v['improvement']:.4g} | "
-            f"{spread} | {v['verdict']} |"
+            f"| {v['claim']} | {v['models']} | {v['seeds']} | {v['column']} | "
+            f"{v['improvement']:.4g} | {ci} | {p} | {v['verdict']} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -559,6 +618,7 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
     markdown += _traffic_light_markdown(lights)
     markdown += ablation_markdown(Path(cfg.ablation_file))
     markdown += _budget_markdown(budget_rows(runs, Path(cfg.runs_dir)))
+    markdown += _discriminator_markdown(discriminator_rows(runs))
     with atomic_path(out_dir / "results.md") as tmp:
         tmp.write_text(markdown)
     written = {"table": str(out_dir / "results.md"), "claims": verdicts, "lights": lights}

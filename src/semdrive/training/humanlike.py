@@ -52,12 +52,11 @@ class HumanLikeModule(ImitationModule):
         warmup_fraction: float = 0.05,
         min_lr_factor: float = 0.05,
     ) -> None:
-        super().__init__(net, lr, warmup_fraction, min_lr_factor)
+        super().__init__(net, lr, warmup_fraction, min_lr_factor, gradient_clip_val)
         self.automatic_optimization = False
         self.discriminator = discriminator
         self.discriminator_lr = discriminator_lr
         self.adversarial_weight = adversarial_weight
-        self.gradient_clip_val = gradient_clip_val
 
     def training_step(self, batch: DrivingBatch, batch_idx: int) -> Tensor:
         generator_opt, discriminator_opt = self.optimizers()

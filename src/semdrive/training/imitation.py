@@ -25,7 +25,8 @@ class ImitationModule(LightningModule):
 
     Logs ``train/loss`` (+ its t+1 s and drivelet terms), ``val/loss``, and at t+1 s
     ``val/mse_steering_deg2`` (A_delta, degrees squared) and ``val/mse_speed_kmh2`` (A_v,
-    (km/h) squared).
+    (km/h) squared). ``gradient_clip_val``: the max gradient norm (``None``: none), the same
+    for every model; the Trainer applies it (a manual-optimisation subclass, itself).
     """
 
     def __init__(
@@ -34,12 +35,14 @@ class ImitationModule(LightningModule):
         lr: float = 1e-4,
         warmup_fraction: float = 0.05,
         min_lr_factor: float = 0.05,
+        gradient_clip_val: float | None = None,
     ) -> None:
         super().__init__()
         # Submodules are saved in the state dict, not as hyper-parameters.
         self.save_hyperparameters(ignore=["net", "discriminator"])
         self.net = net
         self.lr = lr
+        self.gradient_clip_val = gradient_clip_val
         self.schedule = WarmupCosine(warmup_fraction, min_lr_factor)
         self.val_mse_steering = MeanSquaredError()
         self.val_mse_speed = MeanSquaredError()

@@ -59,8 +59,8 @@ def _flat_params(cfg: DictConfig) -> dict[str, Any]:
 
 
 class EpochHistory(L.Callback):
-    """The epoch means of the training and validation loss, for the report's learning curves
-    (read from the stage's files, not from MLflow)."""
+    """The epoch means of the training and validation loss (and a GAN's held-out discriminator
+    accuracy), for the report's learning curves (read from the stage's files, not MLflow)."""
 
     def __init__(self) -> None:
         self.epochs: list[dict[str, float]] = []
@@ -68,7 +68,10 @@ class EpochHistory(L.Callback):
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         metrics = trainer.callback_metrics
         row = {"epoch": int(trainer.current_epoch), "sequences": sequences_seen(trainer)}
-        for key, name in (("train/loss_epoch", "train_loss"), ("val/loss", "val_loss")):
+        for key, name in (
+            ("train/loss_epoch", "train_loss"), ("val/loss", "val_loss"),
+            ("val/d_accuracy", "val_d_accuracy"),
+        ):  # fmt: skip
             if key in metrics:
                 row[name] = float(metrics[key])
         self.epochs.append(row)
@@ -147,8 +150,12 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     update_run_file(run_file, run_id=logger.run_id, experiment=cfg.experiment.name,
                     seed=int(cfg.seed), started=_now())  # fmt: skip
     callbacks = training_callbacks(cfg, checkpoint_dir)
+    clip = {  # the same norm for every model; manual optimisation (the GAN) clips itself
+        "gradient_clip_val": module.gradient_clip_val if module.automatic_optimization else None
+    }
     trainer = L.Trainer(
         **OmegaConf.to_container(cfg.trainer, resolve=True),
+        **clip,
         logger=logger,
         callbacks=callbacks,
         fast_dev_run=bool(cfg.fast_dev_run),
