@@ -24,12 +24,29 @@ class CanConfig:
     speed_noise_kmh: float = 0.15
 
 
+def wheel_deg_for_curvature(
+    curvature_1pm: float | np.ndarray, wheelbase_m: float, steering_ratio: float
+) -> np.ndarray:
+    """The kinematic bicycle model: the steering-wheel angle (deg, + = left) whose road-wheel
+    angle ``atan(wheelbase * curvature)`` drives the curvature (1/m, + = left). The one
+    definition of the car's geometry; the closed loop's vehicle uses it and its inverse."""
+    road_wheel_rad = np.arctan(wheelbase_m * np.asarray(curvature_1pm, dtype=float))
+    return np.degrees(road_wheel_rad) * steering_ratio
+
+
+def curvature_for_wheel_deg(
+    steering_wheel_deg: float | np.ndarray, wheelbase_m: float, steering_ratio: float
+) -> np.ndarray:
+    """The inverse of :func:`wheel_deg_for_curvature`."""
+    road_wheel_rad = np.radians(np.asarray(steering_wheel_deg, dtype=float) / steering_ratio)
+    return np.tan(road_wheel_rad) / wheelbase_m
+
+
 def steering_wheel_angle_deg(
     curvature_1pm: np.ndarray, cfg: CanConfig, rate_hz: float, rng: np.random.Generator
 ) -> np.ndarray:
     """Steering-wheel angle (deg, + = left) that produces the given path curvature."""
-    road_wheel_rad = np.arctan(cfg.wheelbase_m * np.asarray(curvature_1pm, dtype=float))
-    wheel_deg = np.degrees(road_wheel_rad) * cfg.steering_ratio
+    wheel_deg = wheel_deg_for_curvature(curvature_1pm, cfg.wheelbase_m, cfg.steering_ratio)
     lead = round(cfg.lag_s * rate_hz)
     if lead > 0 and len(wheel_deg) > lead:
         wheel_deg = np.concatenate([wheel_deg[lead:], np.repeat(wheel_deg[-1], lead)])
