@@ -11,7 +11,12 @@ data:
   shards_dir: ${data_dir}/shards
   samples_dir: ${data_dir}/samples         # `semdrive samples`: the same samples as arrays (fast)
   perception_dir: ${data_dir}/perception   # the perception stage's cache (cached camera models)
-  num_workers: 2              # loader workers decode single-threaded (see datamodule docs)
+  num_workers: 0              # samples load in the training process: the memory-mapped samples
+                              # and the perception cache need no decoding, and loader workers
+                              # (re-spawned every epoch, the dataset pickled to each) made an
+                              # epoch of camera 15 s instead of 10 s alone and 71 s instead of
+                              # 14 s beside a second training (`semdrive fit`); 2+ where JPEG
+                              # frames are decoded (the pixel camera models, on a GPU machine)
   shuffle_buffer: 1000
   # Samples ending on every n-th frame (the perception cache holds every 2nd: conf/perception.yaml);
   # the validation reads one per second, all of the split's routes, each epoch.
