@@ -202,11 +202,15 @@ stages:
     - data/${world}/runs/${item.experiment}:
         cache: false
   baseline:
+    # gradient boosting on the semantic map vector: its K steps, t alone (as the networks'
+    # semantic branch reads it), and + the current CAN speed (an input no network has)
     foreach:
-      gbm_semantic: false
-      gbm_semantic_can: true
+      gbm_semantic: {can_speed: false, last_step_only: false}
+      gbm_semantic_t: {can_speed: false, last_step_only: true}
+      gbm_semantic_can: {can_speed: true, last_step_only: false}
     do:
-      cmd: semdrive baseline world=${world} name=${key} can_speed=${item}
+      cmd: semdrive baseline world=${world} name=${key} can_speed=${item.can_speed}
+        last_step_only=${item.last_step_only}
       deps:
       - conf/baseline.yaml
       - conf/world
@@ -277,8 +281,9 @@ stages:
     - data/${world}/drive/${item.experiment}/metrics.json:
         cache: false
   drive_reference:
-    # the same harness with the recorded human replayed and with SUMO's own driver
-    foreach: [human, sumo]
+    # the same harness with the recorded human replayed, SUMO's own driver and the expert
+    # (pure pursuit of the lane centre, IDM speed with lights and leaders)
+    foreach: [human, sumo, expert]
     do:
       cmd: semdrive drive driver=${item} world=${world}
       deps:
@@ -305,6 +310,44 @@ stages:
       - data/${world}/recordings
       - data/${world}/maps
       - data/${world}/world
+      outs:
+      - data/${world}/drive/${item}/steps.parquet
+      - data/${world}/drive/${item}/events.parquet
+      - data/${world}/drive/${item}/plots
+      metrics:
+      - data/${world}/drive/${item}/metrics.json:
+          cache: false
+  drive_trivial:
+    # the floors: a driver that stands still, the training mean command, and the human's CAN
+    # replayed by place without looking (the same command interface as the models)
+    foreach: [stand_still, constant, blind_replay]
+    do:
+      cmd: semdrive drive driver=${item} world=${world}
+      deps:
+      - conf/drive.yaml
+      - conf/train.yaml
+      - conf/world
+      - src/semdrive/cli.py
+      - src/semdrive/config.py
+      - src/semdrive/contracts.py
+      - src/semdrive/dataset
+      - src/semdrive/driving
+      - src/semdrive/errors.py
+      - src/semdrive/experiment.py
+      - src/semdrive/io.py
+      - src/semdrive/layout.py
+      - src/semdrive/maps
+      - src/semdrive/models
+      - src/semdrive/osm.py
+      - src/semdrive/perception
+      - src/semdrive/recording
+      - src/semdrive/sensors
+      - src/semdrive/training
+      - src/semdrive/world
+      - data/${world}/recordings
+      - data/${world}/maps
+      - data/${world}/world
+      - data/${world}/evaluation/drivelet_clusters.json
       outs:
       - data/${world}/drive/${item}/steps.parquet
       - data/${world}/drive/${item}/events.parquet

@@ -56,7 +56,8 @@ def test_one_command_runs_the_whole_pipeline_on_the_tiny_world(tmp_path: Path) -
     assert (repo / "data/tiny/evaluation/maps_only/seed0/training.json").is_file()
     table = pd.read_csv(repo / "reports/tiny/results.csv")
     assert list(table.Model) == [
-        "maps_only", "gbm_semantic", "gbm_semantic_can", "constant (training mean)"
+        "maps_only", "gbm_semantic", "gbm_semantic_t", "gbm_semantic_can",
+        "constant (training mean)",
     ]  # fmt: skip
     assert not (repo / "data/embedded").exists()
     _check_closed_loop(repo, env)
