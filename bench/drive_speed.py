@@ -3,7 +3,7 @@
 Each driver (the replayed human, SUMO's own driver and the given trained models) drives one
 test chapter of a world ``--runs`` times, in this process, one torch thread, without plots or
 video; it prints per driver the median real-time factor of the drive itself (10 Hz steps:
-``1.0`` = 10 steps per wall second, the issue's floor for camera models) and the median set-up
+``1.0`` = 10 steps per wall second: real time) and the median set-up
 time (the world run to the chapter's start, the model and the route's features)::
 
     python bench/drive_speed.py --world tiny --experiments camera full
