@@ -143,7 +143,7 @@ def test_report_files_name_the_most_common_failure(tmp_path: Path) -> None:
     reports = tmp_path / "reports"
     written = write_closed_loop(drive_dir, reports, ORDER, OPEN_LOOP)
     assert {p.name for p in written} == {
-        "closed_loop.csv", "closed_loop.md", "closed_loop_chapter.png", "drive.mp4"
+        "closed_loop.csv", "closed_loop.md", "closed_loop_chapter.png"
     }  # fmt: skip
     assert all(p.is_file() and p.stat().st_size > 0 for p in written)
     assert list(pd.read_csv(reports / "closed_loop.csv").Driver) == ["human", *ORDER]
@@ -151,7 +151,10 @@ def test_report_files_name_the_most_common_failure(tmp_path: Path) -> None:
     # lane departures: 3 (semantic) + 2 (camera), more than any other kind
     assert "Most common failure across the 3 model drivers: `lane_departure` (5 events" in markdown
     assert "rho = -1.000" in markdown and "n = 3" in markdown
-    assert count_frames(reports / "drive.mp4") == 3
+    # the video stays in its drive's (DVC-tracked) folder: the report links it, git holds none
+    assert "[../drive/semantic/drive.mp4](../drive/semantic/drive.mp4)" in markdown
+    assert count_frames(drive_dir / "semantic" / "drive.mp4") == 3
+    assert not (reports / "drive.mp4").exists()
 
 
 def test_no_drive_folder_writes_nothing(tmp_path: Path) -> None:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import math
-import shutil
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -371,17 +371,15 @@ def _chapter_figure(drives: pd.DataFrame, path: Path) -> Path | None:
     return plot_chapters_grid(panels, path, title)
 
 
-def _copy_video(drives: pd.DataFrame, reports_dir: Path) -> Path | None:
-    """One drive video into the report: the first model's in the table order that has one."""
+def _drive_video(drives: pd.DataFrame) -> Path | None:
+    """One drive video for the report, the first model's in the table order that has one. It
+    stays in its drive's DVC-tracked folder (a video is too large for git); the report links
+    to it."""
     candidates = [*drives[drives["kind"] == "model"]["folder"], *drives["folder"]]
     for folder in candidates:
         for name in VIDEO_NAMES:
-            source = Path(folder) / name
-            if source.is_file():
-                target = reports_dir / name
-                with atomic_path(target) as tmp:
-                    shutil.copyfile(source, tmp)
-                return target
+            if (Path(folder) / name).is_file():
+                return Path(folder) / name
     return None
 
 
@@ -447,7 +445,7 @@ def write_closed_loop(
     figure = video = None
     if len(drives):
         figure = _chapter_figure(drives, reports_dir / "closed_loop_chapter.png")
-        video = _copy_video(drives, reports_dir)
+        video = _drive_video(drives)
     text = [
         "# Closed-loop driving\n",
         "Each driver drove the test chapters in the simulator: the models, the recorded human "
@@ -478,8 +476,8 @@ def write_closed_loop(
         text.append(f"![all drivers on one test chapter]({figure.name})\n")
         written.append(figure)
     if video is not None:
-        text.append(f"Video of one drive: [{video.name}]({video.name}).\n")
-        written.append(video)
+        link = Path(os.path.relpath(video.resolve(), reports_dir.resolve())).as_posix()
+        text.append(f"Video of one drive (in its drive's DVC-tracked folder): [{link}]({link}).\n")
     with atomic_path(written[1]) as tmp:
         tmp.write_text("\n".join(text))
     log.info("closed loop: %s", [str(p) for p in written])
