@@ -11,6 +11,7 @@ stages:
     deps:
     - conf/simulate.yaml
     - conf/world/${world}.yaml
+    - conf/paths
     - src/semdrive/cli.py
     - src/semdrive/config.py
     - src/semdrive/contracts.py
@@ -36,6 +37,8 @@ stages:
     cmd: semdrive matching world=${world}
     deps:
     - conf/matching.yaml
+    - conf/paths
+    - conf/world/${world}.yaml
     - src/semdrive/cli.py
     - src/semdrive/config.py
     - src/semdrive/contracts.py
@@ -54,6 +57,8 @@ stages:
     cmd: semdrive features world=${world}
     deps:
     - conf/features.yaml
+    - conf/paths
+    - conf/world/${world}.yaml
     - src/semdrive/cli.py
     - src/semdrive/config.py
     - src/semdrive/contracts.py
@@ -74,6 +79,8 @@ stages:
     deps:
     - conf/segmentation.yaml
     - conf/segmentation_size
+    - conf/paths
+    - conf/world/${world}.yaml
     - src/semdrive/cli.py
     - src/semdrive/config.py
     - src/semdrive/contracts.py
@@ -90,6 +97,8 @@ stages:
     cmd: semdrive perception world=${world}
     deps:
     - conf/perception.yaml
+    - conf/paths
+    - conf/world/${world}.yaml
     - src/semdrive/cli.py
     - src/semdrive/config.py
     - src/semdrive/contracts.py
@@ -110,6 +119,7 @@ stages:
     - conf/shards.yaml
     - conf/subsets
     - conf/world
+    - conf/paths
     - src/semdrive/cli.py
     - src/semdrive/config.py
     - src/semdrive/contracts.py
@@ -129,6 +139,7 @@ stages:
     - conf/shards.yaml
     - conf/subsets
     - conf/world
+    - conf/paths
     - src/semdrive/cli.py
     - src/semdrive/config.py
     - src/semdrive/contracts.py
@@ -146,6 +157,7 @@ stages:
     deps:
     - conf/clusters.yaml
     - conf/world
+    - conf/paths
     - src/semdrive/cli.py
     - src/semdrive/config.py
     - src/semdrive/contracts.py
@@ -178,6 +190,10 @@ stages:
     - conf/model
     - conf/world
     - conf/size
+    - conf/callbacks
+    - conf/data
+    - conf/logger
+    - conf/paths
     - src/semdrive/cli.py
     - src/semdrive/config.py
     - src/semdrive/contracts.py
@@ -214,6 +230,8 @@ stages:
       deps:
       - conf/baseline.yaml
       - conf/world
+      - conf/logger
+      - conf/paths
       - src/semdrive/cli.py
       - src/semdrive/config.py
       - src/semdrive/contracts.py
@@ -247,6 +265,10 @@ stages:
     - conf/model
     - conf/world
     - conf/size
+    - conf/callbacks
+    - conf/data
+    - conf/logger
+    - conf/paths
     - src/semdrive/cli.py
     - src/semdrive/config.py
     - src/semdrive/contracts.py
@@ -290,6 +312,11 @@ stages:
       - conf/drive.yaml
       - conf/train.yaml
       - conf/world
+      - conf/callbacks
+      - conf/data
+      - conf/logger
+      - conf/paths
+      - conf/size
       - src/semdrive/cli.py
       - src/semdrive/config.py
       - src/semdrive/contracts.py
@@ -327,6 +354,11 @@ stages:
       - conf/drive.yaml
       - conf/train.yaml
       - conf/world
+      - conf/callbacks
+      - conf/data
+      - conf/logger
+      - conf/paths
+      - conf/size
       - src/semdrive/cli.py
       - src/semdrive/config.py
       - src/semdrive/contracts.py
@@ -364,6 +396,10 @@ stages:
     - conf/experiment/semantic_only.yaml
     - conf/world
     - conf/size
+    - conf/callbacks
+    - conf/data
+    - conf/logger
+    - conf/paths
     - src/semdrive/cli.py
     - src/semdrive/config.py
     - src/semdrive/contracts.py
@@ -389,6 +425,7 @@ stages:
     deps:
     - conf/report.yaml
     - conf/world
+    - conf/paths
     - src/semdrive/cli.py
     - src/semdrive/config.py
     - src/semdrive/contracts.py
@@ -419,6 +456,4 @@ stages:
     - reports/${world}/closed_loop.csv:
         cache: false
     - reports/${world}/closed_loop_chapter.png:
-        cache: false
-    - reports/${world}/drive.mp4:
         cache: false

@@ -27,9 +27,9 @@ def _cfg(data: Path, out: Path, experiment: str, *overrides: str):
             [
                 f"+experiment={experiment}",
                 "world=tiny",
-                f"data_dir={data}",
+                f"paths.data_dir={data}",
                 "data.num_workers=0",
-                f"mlflow.tracking_uri=sqlite:///{out / 'mlflow.db'}",
+                f"logger.tracking_uri=sqlite:///{out / 'mlflow.db'}",
                 f"checkpoint_dir={out}",
                 "trainer.limit_val_batches=1",
                 *overrides,

@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     # One thread, as in a DataLoader worker: intra-op threads on tiny tensors only contend.
     torch.set_num_threads(1)
     data = Path(args.data)
-    cfg = to_dict(load_config("shards", [f"data_dir={data}"]))
+    cfg = to_dict(load_config("shards", [f"paths.data_dir={data}"]))
     spec = SampleSpec(int(cfg["history"]), int(cfg["stride"]), tuple(cfg["renders"]))
     module = ShardDataModule(str(data / "shards"), batch_size=1, renders=spec.renders)
 

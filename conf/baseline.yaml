@@ -3,11 +3,12 @@
 # split, scored on the test split like the networks (semdrive.evaluation.baseline).
 defaults:
   - world: embedded      # conf/world/: the world whose files this stage reads
+  - paths: default
+  - logger: mlflow       # conf/logger/: its MLflow store and experiment (the run is its own)
   - _self_
 
-data_dir: data/${world.name}
-shards_dir: ${data_dir}/shards
-samples_dir: ${data_dir}/samples   # the same samples as arrays, where they serve the frame step
+shards_dir: ${paths.data_dir}/shards
+samples_dir: ${paths.data_dir}/samples   # the same samples as arrays, where they serve the frame step
 name: gbm_semantic                 # the experiment name of its MLflow run and report row
 can_speed: false                   # true (gbm_semantic_can): + the CAN speed at t, an upper
                                    # reference with an input no network has
@@ -18,8 +19,8 @@ training_size: ${world.name}      # the size tag the report selects runs by
 train_every_n_frames: ${world.pipeline.every_n_frames.train}
 max_train_samples: null            # null = all of them
 test_every_n_frames: ${world.pipeline.every_n_frames.test}
-out_dir: ${data_dir}/evaluation/${name}
-run_file: ${data_dir}/runs/${name}.json   # the MLflow run id and times (not cached by DVC)
+out_dir: ${paths.data_dir}/evaluation/${name}
+run_file: ${paths.data_dir}/runs/${name}.json   # the MLflow run id and times (not cached by DVC)
 gbm:                               # HistGradientBoostingRegressor, one per (horizon, signal)
   max_iter: 300
   learning_rate: 0.1
@@ -28,10 +29,7 @@ gbm:                               # HistGradientBoostingRegressor, one per (hor
   early_stopping: true             # on 10 % of the training samples, inside scikit-learn
   random_state: 0
 evaluation:
-  clusters: ${data_dir}/evaluation/drivelet_clusters.json
+  clusters: ${paths.data_dir}/evaluation/drivelet_clusters.json
   subsets: [S, A, B, C]
   tolerance_radius_m: 80
   tolerance_kmh: 3.6
-mlflow:
-  tracking_uri: sqlite:///mlflow.db
-  experiment_name: semdrive

@@ -14,9 +14,9 @@ defaults:
 driver: model                # model (+experiment=<name>) | human | sumo | expert |
                              # stand_still | constant | blind_replay
 drive:
-  out_root: ${data_dir}/drive          # one folder per driver: <out_root>/<experiment or driver>
+  out_root: ${paths.data_dir}/drive          # one folder per driver: <out_root>/<experiment or driver>
   chapters: []               # "route:chapter" to drive; [] = every test chapter of the world
-  clusters_file: ${data_dir}/evaluation/drivelet_clusters.json  # driver=constant's mean
+  clusters_file: ${paths.data_dir}/evaluation/drivelet_clusters.json  # driver=constant's mean
   workers: 2                 # chapters driven in parallel (one SUMO per process); a worker
                              # that dies (libsumo segfault) costs its chapter one attempt:
                              # retried once in a fresh process, else `failed` in metrics.json

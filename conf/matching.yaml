@@ -1,9 +1,9 @@
 # `semdrive matching [overrides]`: HMM map matching of every recorded route.
 defaults:
   - world: embedded      # conf/world/: the world whose files this stage reads
+  - paths: default          # conf/paths/: data_dir (its recordings, matched, annotated, shards)
   - _self_
 
-data_dir: data/${world.name}  # reads <data_dir>/recordings, writes <data_dir>/matched
 matcher:                      # semdrive.maps.matching.MatcherConfig
   sigma_z_m: 4.07
   beta_m: 3.0

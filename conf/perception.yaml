@@ -4,16 +4,16 @@
 # camera models (conf/model/camera/cached_lstm.yaml) read these instead of the JPEGs.
 defaults:
   - world: embedded      # conf/world/: the world whose files this stage reads
+  - paths: default
   - _self_
 
-data_dir: data/${world.name}
-recordings: ${data_dir}/recordings
-segmentation_checkpoint: ${data_dir}/segmentation/model.pt
-out_dir: ${data_dir}/perception
+recordings: ${paths.data_dir}/recordings
+segmentation_checkpoint: ${paths.data_dir}/segmentation/model.pt
+out_dir: ${paths.data_dir}/perception
 routes: null                # null = every route under recordings
 # Cache only the frames the sample index's samples read (K per sample); null = every
 # frame_step-th frame (what a model reading the shards at another frame step needs).
-samples_dir: ${data_dir}/samples
+samples_dir: ${paths.data_dir}/samples
 image_size: [160, 90]       # (width, height) the network reads: its training size
 feature_grid: [4, 2]        # (width, height) cells the backbone's last stage is pooled to
 mask_size: [32, 18]         # (width, height) of the cached masks and flow

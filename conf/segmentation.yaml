@@ -3,11 +3,12 @@
 # e.g. `segmentation_size=paper`. Example: semdrive segmentation world=tiny
 defaults:
   - world: embedded
+  - paths: default
   - _self_
   - segmentation_size: ${world}
 
-recordings: data/${world.name}/recordings   # null for real data (no label images)
-out_dir: data/${world.name}/segmentation    # model.pt + metrics.json
+recordings: ${paths.data_dir}/recordings   # null for real data (no label images)
+out_dir: ${paths.data_dir}/segmentation    # model.pt + metrics.json
 seed: 0
 
 model:

@@ -1,10 +1,10 @@
 # `semdrive shards [overrides]`: WebDataset shards of sequence samples, split by route.
 defaults:
   - world: embedded           # conf/world/: its files and its `pipeline` sizes
+  - paths: default          # conf/paths/: data_dir (its recordings, matched, annotated, shards)
   - subsets: paper
   - _self_
 
-data_dir: data/${world.name}  # reads recordings + annotated, writes <data_dir>/shards
 history: ${world.pipeline.history}   # K observations per sample
 stride: 2                   # rows between them (10 Hz rows: 0.2 s)
 renders: [here, tomtom]

@@ -2,7 +2,8 @@
 # Example: semdrive simulate world=tiny out_dir=data/tiny
 defaults:
   - world: embedded
+  - paths: default
   - _self_
 
-out_dir: data/${world.name}
+out_dir: ${paths.data_dir}
 workers: 2          # routes simulated in parallel (one SUMO instance per process)

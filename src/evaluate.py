@@ -1,6 +1,7 @@
 """Evaluate one trained model: ``python src/evaluate.py +experiment=attention [overrides]``.
 
-Reads ``checkpoint_dir/last.ckpt`` and the test samples; see conf/evaluate.yaml.
+Reads ``checkpoint_dir/best.ckpt`` (the lowest validation loss) and the test samples; see
+conf/evaluate.yaml.
 """
 
 from __future__ import annotations

@@ -66,7 +66,7 @@ def test_fault_injection_config() -> None:
     on = FaultInjection.from_config({"chapter": "helsinki_00:1", "step": 5, "attempts": [1]})
     assert on.hook("helsinki_00:1", 2) is None and on.hook("countryside_00:1", 1) is None
     assert on.hook("helsinki_00:1", 1) is not None
-    with pytest.raises(ValueError, match="unknown keys"):
+    with pytest.raises(ValueError, match="fault_injection: unknown key .chapters."):
         FaultInjection.from_config({"chapters": "helsinki_00:1"})
 
 
@@ -82,7 +82,7 @@ def _drive(tiny_world: Path, out_root: Path, attempts: str) -> dict:
     from semdrive.driving.stage import drive_stage
 
     overrides = [
-        "world=tiny", f"data_dir={tiny_world}", "driver=human", f"drive.out_root={out_root}",
+        "world=tiny", f"paths.data_dir={tiny_world}", "driver=human", f"drive.out_root={out_root}",
         "world.pipeline.splits.test=[countryside_00:1,helsinki_00:1]",
         "world.pipeline.splits.val=[]", "drive.workers=2", "drive.plots=false",
         f"drive.max_chapter_s={CUT_S}", "drive.fault_injection.chapter=helsinki_00:1",

@@ -78,3 +78,34 @@ def test_stage_deps_cover_the_code_it_imports(stage: str) -> None:
         if not any(path == dep or dep in path.parents for dep in deps)
     ]
     assert not uncovered, f"{stage} runs code dvc.yaml does not list: {uncovered}"
+
+
+def _config_deps(config: str) -> set[str]:
+    """The conf/ paths a primary config composes: itself, the configs its defaults list
+    names (recursively) and the groups it picks an option of."""
+    path = REPO / "conf" / f"{config}.yaml"
+    needed = {f"conf/{config}.yaml"}
+    for entry in yaml.safe_load(path.read_text()).get("defaults", []):
+        if isinstance(entry, str) and entry != "_self_":
+            needed |= _config_deps(entry)
+        elif isinstance(entry, dict):
+            (group,) = entry
+            if not group.startswith(("override ", "hydra")):
+                needed.add(f"conf/{group}")
+    return needed
+
+
+@pytest.mark.parametrize("stage", sorted(ENTRIES))
+def test_stage_deps_cover_the_config_it_composes(stage: str) -> None:
+    body = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"][stage]
+    deps = body.get("do", body)["deps"]
+    configs = [d.removeprefix("conf/").removesuffix(".yaml") for d in deps
+               if d.startswith("conf/") and d.endswith(".yaml") and "/" not in d[5:]]  # fmt: skip
+    needed = set().union(*(_config_deps(c) for c in configs)) if configs else set()
+
+    def covered(path: str) -> bool:
+        return any(path == d or path.startswith(d.rstrip("/") + "/") or d.startswith(path + "/")
+                   for d in deps)  # fmt: skip
+
+    assert configs, f"{stage} lists no conf/<stage>.yaml"
+    assert not [p for p in sorted(needed) if not covered(p)], f"{stage}: {sorted(needed)}"

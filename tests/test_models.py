@@ -11,6 +11,7 @@ import torch
 import torchvision
 from lightning.pytorch import LightningModule, Trainer
 from lightning.pytorch.callbacks import EarlyStopping
+from omegaconf import OmegaConf
 from torch.utils.data import DataLoader
 
 from semdrive.contracts import feature_dim
@@ -355,19 +356,51 @@ def test_training_follows_the_schedule(name: str) -> None:
     assert all(rate < 2e-4 for rate in rates)
 
 
-def test_early_stopping_is_configured_by_the_size() -> None:
-    from semdrive.training.run import training_callbacks
+def _train_config(*overrides: str):
+    from semdrive.config import load_config
 
-    cfg = compose_experiment("maps_only", size="paper")
-    stops = [c for c in training_callbacks(cfg, Path("unused")) if isinstance(c, EarlyStopping)]
-    assert (
-        len(stops) == 1
-        and stops[0].monitor == "val/loss"
-        and stops[0].patience == cfg.size.early_stopping_patience == 2
-    )
-    # the embedded size trains every network its whole schedule: no early stop
-    cfg = compose_experiment("maps_only", size="embedded")
-    assert not any(isinstance(c, EarlyStopping) for c in training_callbacks(cfg, Path(".")))
+    return load_config("train", ["+experiment=maps_only", *overrides], resolve=False)
+
+
+def test_callbacks_are_a_config_group() -> None:
+    """conf/callbacks/: the default builds the best/last checkpoint and the loss history;
+    `callbacks=none` builds nothing; `callbacks=early_stopping` adds an early stop."""
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    from semdrive.experiment import BEST_CHECKPOINT
+    from semdrive.training.run import EpochHistory, training_callbacks
+
+    default = training_callbacks(_train_config("checkpoint_dir=/tmp/x"))
+    (best,) = [c for c in default if isinstance(c, ModelCheckpoint)]
+    assert best.monitor == "val/loss" and best.save_last and best.dirpath == "/tmp/x"
+    assert f"{best.filename}.ckpt" == BEST_CHECKPOINT  # what evaluation and driving load
+    assert any(isinstance(c, EpochHistory) for c in default)
+    assert not any(isinstance(c, EarlyStopping) for c in default)  # the training rule
+    assert training_callbacks(_train_config("callbacks=none")) == []
+    stops = [c for c in training_callbacks(_train_config("callbacks=early_stopping"))
+             if isinstance(c, EarlyStopping)]  # fmt: skip
+    assert len(stops) == 1 and stops[0].monitor == "val/loss" and stops[0].patience == 2
+    less = training_callbacks(_train_config("callbacks.learning_rate_monitor=null"))
+    assert len(less) == len(default) - 1
+
+
+def test_data_and_logger_are_config_groups(tmp_path: Path) -> None:
+    """conf/data/ instantiates the shards' DataModule with the size's batch; conf/logger/
+    the MLflow logger; conf/paths/ moves every stage's files at once."""
+    from hydra.utils import instantiate
+
+    from semdrive.config import load_config
+
+    cfg = _train_config("data.batch_size=64", f"paths.data_dir={tmp_path}")
+    assert cfg.data._target_.endswith("ShardDataModule") and cfg.data.batch_size == 64
+    assert cfg.data.shards_dir == f"{tmp_path}/shards"
+    assert cfg.logger._target_.endswith("MLFlowLogger")
+    assert _train_config().data.batch_size == _train_config().size.batch_size
+    logger = instantiate(_train_config(f"logger.tracking_uri=sqlite:///{tmp_path}/m.db").logger)
+    assert logger._experiment_name == "semdrive" and logger._run_name == "maps_only"
+    for stage in ("matching", "features", "shards", "clusters", "baseline", "drive"):
+        stage_cfg = load_config(stage, [f"paths.data_dir={tmp_path}"], resolve=False)
+        assert stage_cfg.paths.data_dir == str(tmp_path)
 
 
 def test_every_network_trains_under_the_same_rule() -> None:
@@ -377,12 +410,12 @@ def test_every_network_trains_under_the_same_rule() -> None:
     rules = set()
     for name in available_experiments():  # an experiment's file could override the size
         size = compose_experiment(name, size="embedded").size
-        rule = (size.epochs, size.train_batches_per_epoch, size.early_stopping_patience)
+        rule = (size.epochs, size.train_batches_per_epoch, "early_stopping_patience" in size)
         rules.add((*rule, "epochs_by_experiment" in size))
     assert len(rules) == 1  # one cap and one batch count for all
     (epochs, batches, patience, per_experiment_caps) = rules.pop()
     assert epochs >= 1 and batches >= 1
-    assert patience is None and not per_experiment_caps  # no early stop, no per-model caps
+    assert not patience and not per_experiment_caps  # no early stop, no per-model caps
 
 
 def test_the_learning_rate_sweep_gives_every_rate_its_own_run() -> None:
@@ -398,7 +431,7 @@ def test_the_learning_rate_sweep_gives_every_rate_its_own_run() -> None:
         job = compose("train", ["+experiment=maps_only", "+hparams_search=lr", "model.lr=3e-4"])
     assert [float(r) for r in rates] == [1e-4, 3e-4, 1e-3, 3e-3]
     assert job.checkpoint_dir == "checkpoints/lr_sweep/maps_only/lr0.0003"
-    assert job.mlflow.tags.sweep == "lr" and job.model.lr == pytest.approx(3e-4)
+    assert job.logger.tags.sweep == "lr" and job.model.lr == pytest.approx(3e-4)
 
 
 @pytest.mark.parametrize("name", ["camera", "segmask", "attention"])
@@ -434,3 +467,30 @@ def test_the_paper_path_reads_the_pixels() -> None:
     module = build("attention", *FROM_FRAMES)
     assert module.net.camera.source == "frames"
     assert "camera" in module.net.inputs and "masks" not in module.net.inputs
+
+
+def test_a_checkpoint_loads_its_model_without_the_training_data(tmp_path: Path) -> None:
+    """The checkpoint carries its resolved model config and data contract: driving loads it
+    with no config and no shards, and the loaded model predicts what the trained one did."""
+    from semdrive.contracts import MODEL_RECORD_KEY
+    from semdrive.experiment import load_trained_module
+
+    cfg = compose_experiment("maps_only", size="tiny")
+    module = build_lightning_module(cfg)
+    module.model_record = {
+        "experiment": "maps_only",
+        "model": OmegaConf.to_container(cfg.model, resolve=True),
+        "data": {"history": K, "stride": 2},
+    }
+    trainer = fit(module, [tiny_batch(seed) for seed in range(2)], max_epochs=1)
+    trainer.save_checkpoint(tmp_path / "best.ckpt")
+    assert MODEL_RECORD_KEY in torch.load(tmp_path / "best.ckpt", weights_only=False)
+    loaded, contract = load_trained_module(tmp_path / "best.ckpt")
+    assert contract == {"history": K, "stride": 2}
+    batch = tiny_batch(7)
+    module.eval()
+    with torch.no_grad():
+        assert torch.equal(loaded(batch).drivelet_real, module(batch).drivelet_real)
+    torch.save({"state_dict": module.state_dict()}, tmp_path / "plain.ckpt")
+    with pytest.raises(ValueError, match="not a semdrive training"):
+        load_trained_module(tmp_path / "plain.ckpt")

@@ -32,7 +32,7 @@ def tiny_shards(tiny_world: Path) -> Path:
         free_flow_by_map=free_flow,
     )
     # world=tiny sizes every stage (conf/world/tiny.yaml: pipeline); data_dir is the test's
-    tiny = ["world=tiny", f"data_dir={tiny_world}"]
+    tiny = ["world=tiny", f"paths.data_dir={tiny_world}"]
     shards_stage(to_dict(load_config("shards", tiny)))
     samples_stage(to_dict(load_config("samples", tiny)))
     # The perception cache of the cached camera models, from a segmentation network with
@@ -69,9 +69,9 @@ def _train_cfg(data_dir: Path, tmp_path: Path, experiment: str, *overrides: str)
             [
                 f"+experiment={experiment}",
                 "world=tiny",
-                f"data_dir={data_dir}",
+                f"paths.data_dir={data_dir}",
                 "data.num_workers=0",
-                f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
+                f"logger.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}",
                 f"checkpoint_dir={tmp_path / experiment}",
                 f"run_file={tmp_path / 'runs' / experiment}.json",
                 "trainer.limit_val_batches=2",
@@ -117,7 +117,7 @@ def test_unknown_or_missing_experiment_lists_the_valid_names(tiny_shards: Path, 
     with pytest.raises(Exception, match="camera"):
         _train_cfg(tiny_shards, tmp_path, "no_such_model")
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose("train", [f"data_dir={tiny_shards}", "world=tiny"])
+        cfg = compose("train", [f"paths.data_dir={tiny_shards}", "world=tiny"])
     with pytest.raises(ValueError, match="attention"):
         prepare(cfg)
 
@@ -148,14 +148,15 @@ def evaluated(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> di
     info = fit_clusters(
         load_config(
             "clusters",
-            ["world=tiny", f"data_dir={tiny_shards}", f"out_file={clusters}"],
+            ["world=tiny", f"paths.data_dir={tiny_shards}", f"out_file={clusters}"],
         )
     )
     from semdrive.evaluation.fit import fit_experiment
 
     tracking_uri = f"sqlite:///{tmp / 'mlflow.db'}"
     common = [
-        f"data_dir={tiny_shards}", "data.num_workers=0", f"mlflow.tracking_uri={tracking_uri}",
+        f"paths.data_dir={tiny_shards}", "data.num_workers=0",
+        f"logger.tracking_uri={tracking_uri}",
         f"checkpoint_dir={tmp}/checkpoints/${{experiment.name}}/seed${{seed}}",
         f"run_file={tmp}/runs/${{experiment.name}}/seed${{seed}}.json",
         "trainer.limit_val_batches=2",
@@ -188,13 +189,13 @@ def evaluated(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> di
                 "baseline",
                 [
                     "world=tiny",
-                    f"data_dir={tiny_shards}",
+                    f"paths.data_dir={tiny_shards}",
                     f"name={name}",
                     f"can_speed={can_speed}",
                     f"last_step_only={last_step_only}",
                     f"out_dir={tmp / 'eval' / name}",
                     f"evaluation.clusters={clusters}",
-                    f"mlflow.tracking_uri={tracking_uri}",
+                    f"logger.tracking_uri={tracking_uri}",
                     f"run_file={tmp / 'runs' / name}.json",
                     "train_every_n_frames=1",
                     "gbm.max_iter=20",
@@ -260,7 +261,7 @@ def test_report_rebuilds_table_two_and_the_figures(tiny_shards: Path, evaluated:
             "report",
             [
                 "world=tiny",
-                f"data_dir={tiny_shards}",
+                f"paths.data_dir={tiny_shards}",
                 f"out_dir={out}",
                 f"evaluation_dir={evaluated['dir'] / 'eval'}",
                 f"clusters={evaluated['dir'] / 'clusters.json'}",
@@ -312,11 +313,11 @@ def test_ablation_ranks_the_six_feature_groups(tiny_shards: Path, evaluated: dic
     from semdrive.evaluation.ablation import run_ablation
 
     out = evaluated["dir"] / "ablation"
-    cfg = load_config("ablation", ["world=tiny", f"data_dir={tiny_shards}", f"out_dir={out}"])
+    cfg = load_config("ablation", ["world=tiny", f"paths.data_dir={tiny_shards}", f"out_dir={out}"])
     cfg.overrides = [
         "data.num_workers=0",
         "trainer.limit_val_batches=1",
-        f"mlflow.tracking_uri={evaluated['tracking_uri']}",
+        f"logger.tracking_uri={evaluated['tracking_uri']}",
     ]
     cfg.workers = 1  # the pool itself: the fit test
     cfg.evaluate_overrides = [

@@ -13,7 +13,7 @@ hydra:
     subdir: ${hydra.job.num}
 
 checkpoint_dir: checkpoints/lr_sweep/${experiment.name}/lr${model.lr}
-mlflow:
+logger:
   run_name: ${experiment.name}-lr${model.lr}
   tags:
     sweep: lr

@@ -18,10 +18,9 @@ gradient_clip_val: 1.0      # max gradient norm, the same for every model (the G
 
 net:
   _target_: semdrive.models.driving.DrivingModel
-  # Width F of the semantic map vector n_t, fixed by the shards' encoding: `data.feature_dim`
-  # when the data config has it, else the encoding's (semdrive.contracts.feature_dim;
-  # ShardDataModule.feature_dim gives it for a shards folder).
-  feature_dim: ${oc.select:data.feature_dim,${contract:feature_dim}}
+  # Width F of the semantic map vector n_t, read from the shards the data config names (else
+  # the encoding's: semdrive.contracts.shards_feature_dim).
+  feature_dim: ${shards_feature_dim:${oc.select:data.shards_dir,null}}
   render_key: here            # here | tomtom: which visual map render the model reads
   drivelet_loss_weight: 1.0   # SmoothL1 on the t+1..t+3 s drivelet, next to the t+1 s term
   smooth_l1_beta: 1.0

@@ -22,4 +22,3 @@ batch_size: 32
 epochs: 5
 train_batches_per_epoch: 100
 val_batches_per_epoch: null  # all of data.val_every_n_frames' samples
-early_stopping_patience: null

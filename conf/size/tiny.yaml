@@ -11,6 +11,5 @@ batch_size: 2
 epochs: 1
 train_batches_per_epoch: 4
 val_batches_per_epoch: 2    # validation batches per epoch
-# Training stops when val/loss has not improved for this many validations (epochs); null =
-# never early. Every network trains under this rule; best.ckpt is the one evaluated.
-early_stopping_patience: 2
+# Every network trains all its epochs (no early stop; `callbacks=early_stopping` adds one);
+# best.ckpt, the lowest val/loss, is the one evaluated.

@@ -58,7 +58,7 @@ def _matching(args: argparse.Namespace) -> int:
     from semdrive.maps.stages import match_recordings
 
     cfg = to_dict(load_config("matching", args.overrides))
-    data = DataLayout(cfg["data_dir"])
+    data = DataLayout(cfg["paths"]["data_dir"])
     summary = match_recordings(data.recordings, data.matched, MatcherConfig(**cfg["matcher"]))
     print(
         json.dumps(
@@ -72,7 +72,7 @@ def _features(args: argparse.Namespace) -> int:
     from semdrive.maps.stages import annotate_recordings
 
     cfg = to_dict(load_config("features", args.overrides))
-    data = DataLayout(cfg["data_dir"])
+    data = DataLayout(cfg["paths"]["data_dir"])
     free_flow = {p.name.removesuffix(".freeflow.csv"): p for p in data.maps.glob("*.freeflow.csv")}
     summary = annotate_recordings(
         data.recordings,
@@ -203,7 +203,9 @@ def build_parser() -> argparse.ArgumentParser:
         ("report", _report, "stage: Table II and figures (conf/report.yaml)"),
     ):
         stage = sub.add_parser(name, help=text)
-        stage.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. data_dir=data/tiny")
+        stage.add_argument(
+            "overrides", nargs="*", help="Hydra overrides, e.g. paths.data_dir=data/tiny"
+        )
         stage.set_defaults(run=run)
 
     annotate = sub.add_parser("annotate", help="map-match a trace and add the here* features")

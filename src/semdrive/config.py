@@ -7,9 +7,11 @@ No ``${hydra:...}`` interpolation is used: paths stay plain and DVC can track th
 
 from __future__ import annotations
 
+import dataclasses
 import os
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig, OmegaConf
@@ -37,11 +39,36 @@ def pipeline_param(key: str, params_file: str = "params.yaml") -> object:
     return OmegaConf.to_container(params, resolve=True)[key]
 
 
+def perception_spec(key: str, perception_dir: str | None, default: object = None) -> object:
+    """:func:`semdrive.contracts.perception_spec` with lists as config nodes (so that
+    ``OmegaConf.resolve`` can store them)."""
+    value = contracts.perception_spec(key, perception_dir, default)
+    return OmegaConf.create(value) if isinstance(value, list | dict) else value
+
+
 for _name, _resolver in (
     ("contract", contracts.resolve), ("size_tag", size_tag), ("params", pipeline_param),
+    ("shards_feature_dim", contracts.shards_feature_dim),
+    ("perception_spec", perception_spec),
 ):  # fmt: skip
     if not OmegaConf.has_resolver(_name):
         OmegaConf.register_new_resolver(_name, _resolver)
+
+
+def known_values(
+    schema: type, cfg: Mapping[str, Any] | None, where: str, *, also: Iterable[str] = ()
+) -> dict[str, Any]:
+    """The entries of config section ``cfg`` (None: empty) that are fields of the dataclass
+    ``schema``. Every section read into a dataclass goes through here, so a misspelt key is
+    refused everywhere alike: a key that is neither a field nor one of ``also`` (keys of the
+    same section that other code reads) is a ``ValueError`` naming it, not a silent default."""
+    values = dict(cfg or {})
+    names = {f.name for f in dataclasses.fields(schema)}
+    unknown = sorted(set(values) - names - set(also))
+    if unknown:
+        known = ", ".join(sorted(names | set(also)))
+        raise ValueError(f"{where}: unknown key {unknown[0]!r} (known: {known})")
+    return {k: v for k, v in values.items() if k in names}
 
 
 def conf_dir() -> Path:

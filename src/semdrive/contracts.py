@@ -34,6 +34,11 @@ VOID = 255
 
 #: The shards' statistics file (written by the shards stage, read by the DataModule).
 SHARD_STATS_FILE = "stats.json"
+#: The checkpoint entry with the model's resolved config and the data contract it was trained
+#: on (history K, stride): what loads a checkpoint without its training data.
+MODEL_RECORD_KEY = "semdrive_model"
+#: The perception cache's description (written by the perception stage, read by the models).
+PERCEPTION_FILE = "perception.json"
 
 
 def feature_dim() -> int:
@@ -81,6 +86,25 @@ _RESOLVED = {
     "drivelet_steps": lambda: DRIVELET_STEPS,
     "feature_dim": feature_dim,
 }
+
+
+def shards_feature_dim(shards_dir: str | None) -> int:
+    """The ``${shards_feature_dim:<dir>}`` resolver: the width of n_t in the shards at
+    ``shards_dir`` (the model is built for the data it reads), else the encoding's."""
+    if shards_dir and (Path(shards_dir) / SHARD_STATS_FILE).is_file():
+        return ShardStats.read(shards_dir).feature_dim
+    return feature_dim()
+
+
+def perception_spec(key: str, perception_dir: str | None, default: Any = None) -> Any:
+    """The ``${perception_spec:<key>,<dir>,<default>}`` resolver: a shape of the perception
+    cache at ``perception_dir`` (``feature_channels``, ``feature_grid``, ``mask_size``), else
+    ``default`` (no cache yet: the perception stage's defaults)."""
+    path = Path(perception_dir) / PERCEPTION_FILE if perception_dir else None
+    if path is None or not path.is_file():
+        return default
+    info = json.loads(path.read_text())
+    return info[key] if key in info else info["spec"][key]
 
 
 def resolve(name: str) -> int:

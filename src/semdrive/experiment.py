@@ -25,14 +25,13 @@ from typing import Any
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from lightning.pytorch import LightningModule
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf
 
 from semdrive.config import conf_dir
 from semdrive.dataset.datamodule import ShardDataModule
 from semdrive.io import write_json
 from semdrive.models.batch import NormalisationStats
 from semdrive.models.driving import DrivingModel
-from semdrive.perception.cache import CACHE_FILE
 from semdrive.training.reproducibility import make_deterministic
 
 log = logging.getLogger(__name__)
@@ -88,71 +87,60 @@ def _with_stats(cfg: DictConfig, stats: NormalisationStats | None) -> DictConfig
     return cfg
 
 
-def datamodule_for(cfg: DictConfig) -> ShardDataModule:
-    """The shards' DataModule (and the perception cache beside them); which inputs it
-    decodes is the model's choice (:meth:`ShardDataModule.select_inputs`)."""
-    size = cfg.size
-    return ShardDataModule(
-        cfg.data.shards_dir,
-        batch_size=int(size.batch_size),
-        num_workers=int(cfg.data.num_workers),
-        shuffle_buffer=int(cfg.data.shuffle_buffer),
-        train_batches_per_epoch=int(size.train_batches_per_epoch),
-        camera_size=(int(size.image_width), int(size.image_height)),
-        render_size=(int(size.map_size), int(size.map_size)),
-        renders=(),
-        camera=False,
-        seed=int(cfg.seed),
-        test_every_n_frames=int(cfg.data.get("test_every_n_frames", 1)),
-        train_every_n_frames=int(cfg.data.get("train_every_n_frames", 1)),
-        val_every_n_frames=int(cfg.data.get("val_every_n_frames", 1)),
-        drop_feature_groups=tuple(int(g) for g in cfg.data.get("drop_feature_groups", ())),
-        perception_dir=cfg.data.get("perception_dir"),
-        samples_dir=cfg.data.get("samples_dir"),
-    )
-
-
-def _cache_shapes(perception_dir: str | None) -> dict[str, Any] | None:
-    """The perception cache's array shapes, for the cached encoder's config."""
-    if not perception_dir or not (Path(perception_dir) / CACHE_FILE).is_file():
-        return None
-    info = json.loads((Path(perception_dir) / CACHE_FILE).read_text())
-    return {
-        "feature_channels": int(info["feature_channels"]),
-        "feature_grid": list(info["spec"]["feature_grid"]),
-        "mask_size": list(info["spec"]["mask_size"]),
-    }
-
-
 def prepare(cfg: DictConfig) -> tuple[DictConfig, ShardDataModule, LightningModule]:
-    """Check the experiment, read the shards' layout into the config, build data and model."""
+    """Check the experiment, build its data (``cfg.data``) and model (``cfg.model``).
+
+    The config is read, not rewritten: the model's widths that depend on the data (the
+    semantic vector's width, the perception cache's shapes) come from read-only resolvers
+    over the stage outputs (``semdrive.config``), so the config logged is the one trained."""
     if "experiment" not in cfg:
         raise ValueError(
             "no experiment given: python src/train.py +experiment=<name>, with <name> one of "
             + ", ".join(available_experiments())
         )
     make_deterministic(int(cfg.seed))
-    datamodule = datamodule_for(cfg)
+    # the inputs decoded are the model's choice (select_inputs), not the config's
+    datamodule: ShardDataModule = instantiate(cfg.data, renders=(), camera=False, _convert_="all")
     if datamodule.history != int(cfg.size.history):
         raise ValueError(
             f"the shards hold K={datamodule.history} frames per sample, size.history is "
             f"{cfg.size.history}: rebuild the shards or pick a matching size"
         )
-    with open_dict(cfg):
-        cfg.data.feature_dim = datamodule.feature_dim
-        shapes = _cache_shapes(cfg.data.get("perception_dir"))
-        if shapes is not None:
-            cfg.data.perception = shapes
-        masks = OmegaConf.select(cfg, "model.net.camera.masks")
-        if masks is not None and "network" in masks:  # computed from the frames
-            checkpoint = Path(cfg.segmentation_checkpoint)
-            masks.network.checkpoint = str(checkpoint) if checkpoint.is_file() else None
-            if not checkpoint.is_file():
-                log.warning("no segmentation checkpoint at %s: random segmentation", checkpoint)
     stats = NormalisationStats.from_normalisation(datamodule.normalisation)
     module = build_lightning_module(cfg, stats)
+    module.model_record = model_record(cfg, stats, datamodule)
     datamodule.select_inputs(module.net.inputs)
     return cfg, datamodule, module
+
+
+def model_record(
+    cfg: DictConfig, stats: NormalisationStats, datamodule: ShardDataModule
+) -> dict[str, Any]:
+    """The resolved ``cfg.model`` (the training split's normalisation in it) and the data
+    contract of its inputs: saved in every checkpoint (``ImitationModule.on_save_checkpoint``)
+    for :func:`load_trained_module`."""
+    return {
+        "experiment": str(cfg.experiment.name),
+        "model": OmegaConf.to_container(_with_stats(cfg, stats).model, resolve=True),
+        "data": {"history": int(datamodule.history), "stride": int(datamodule.stats.stride)},
+    }
+
+
+def load_trained_module(checkpoint: str | Path) -> tuple[LightningModule, dict[str, Any]]:
+    """A trained module from its checkpoint alone (no config, no training data), and the
+    checkpoint's data contract (``history``, ``stride``). Driving and export load this way."""
+    import torch
+
+    from semdrive.contracts import MODEL_RECORD_KEY
+
+    saved = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    record = saved.get(MODEL_RECORD_KEY)
+    if record is None:
+        raise ValueError(f"{checkpoint}: no {MODEL_RECORD_KEY!r} entry (not a semdrive training)")
+    module = instantiate(OmegaConf.create(record["model"]))
+    module.load_state_dict(saved["state_dict"])
+    module.model_record = record
+    return module.eval(), dict(record["data"])
 
 
 def evaluated_checkpoint(checkpoint_dir: str | Path) -> Path:
@@ -187,7 +175,7 @@ def log_run_metrics(cfg: DictConfig, metrics: dict[str, float], tags: dict[str, 
     if run_id is None:
         log.warning("no MLflow run in %s: %d metrics not logged", cfg.run_file, len(metrics))
         return None
-    client = MlflowClient(tracking_uri=cfg.mlflow.tracking_uri)
+    client = MlflowClient(tracking_uri=cfg.logger.tracking_uri)
     now = int(time.time() * 1000)
     values = [Metric(k, float(v), now, 0) for k, v in metrics.items() if v == v]  # no NaN
     client.log_batch(run_id, metrics=values)

@@ -15,11 +15,11 @@ encoder:                    # built by FrontCamera with mask_classes = 0 or 19
   _target_: semdrive.models.backbones.CachedFrameEncoder
   _partial_: true
   latent_dim: ${size.camera_latent}
-  # The cache's shapes: the training entry point reads them from the perception stage's
-  # perception.json into `data.perception` (null: conf/perception.yaml's defaults).
-  feature_channels: ${oc.select:data.perception.feature_channels,960}
-  feature_grid: ${oc.select:data.perception.feature_grid,null}
-  mask_size: ${oc.select:data.perception.mask_size,null}
+  # The cache's shapes, read from the perception stage's perception.json in the data
+  # config's perception_dir (without one: conf/perception.yaml's defaults).
+  feature_channels: ${perception_spec:feature_channels,${oc.select:data.perception_dir,null},960}
+  feature_grid: ${perception_spec:feature_grid,${oc.select:data.perception_dir,null},null}
+  mask_size: ${perception_spec:mask_size,${oc.select:data.perception_dir,null},null}
   projection_channels: 32
   cnn_channels: [32, 64]
   flow: true                # false: no motion cue besides what the masks show

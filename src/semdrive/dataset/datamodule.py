@@ -262,11 +262,14 @@ class ShardDataModule(L.LightningDataModule):
         self.history = self.stats.history
         self.feature_dim = self.stats.feature_dim
         groups = list(self.stats.feature_groups)
+        drop_feature_groups = tuple(int(g) for g in drop_feature_groups)
         unknown = sorted(set(drop_feature_groups) - set(groups))
         if unknown:
             raise ValueError(f"no feature groups {unknown}; the shards have {sorted(set(groups))}")
         self.dropped = tuple(i for i, g in enumerate(groups) if g in set(drop_feature_groups))
-        self.camera_size, self.render_size = camera_size, render_size
+        # (width, height); tuples also where the config gives lists
+        self.camera_size = tuple(camera_size) if camera_size is not None else None
+        self.render_size = tuple(render_size) if render_size is not None else None
         self.perception_dir = Path(perception_dir) if perception_dir is not None else None
         self.perception: PerceptionCache | None = None
         self._set_decoder(tuple(renders), camera, tuple(cached))

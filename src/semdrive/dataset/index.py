@@ -161,7 +161,7 @@ def samples_stage(cfg: Mapping[str, Any]) -> dict[str, Any]:
     index = cfg["index"]
     return write_index(
         plan,
-        DataLayout(cfg["data_dir"]).samples,
+        DataLayout(cfg["paths"]["data_dir"]).samples,
         spec=spec,
         every_n_frames=dict(index["every_n_frames"]),
         render_size=int(index["render_size"]),

@@ -212,7 +212,7 @@ def write_shards(
 
 def _stage_inputs(cfg: Mapping[str, Any]) -> tuple[list[pd.DataFrame], dict[str, Any]]:
     """The annotated route tables of ``data_dir`` and the planning arguments from the config."""
-    data = DataLayout(cfg["data_dir"])
+    data = DataLayout(cfg["paths"]["data_dir"])
     recordings, annotated = data.recordings, data.annotated
     tables = []
     for route_dir in list_routes(recordings):
@@ -243,7 +243,7 @@ def shards_stage(cfg: Mapping[str, Any]) -> dict[str, Any]:
     tables, arguments = _stage_inputs(cfg)
     return write_shards(
         tables,
-        DataLayout(cfg["data_dir"]).shards,
+        DataLayout(cfg["paths"]["data_dir"]).shards,
         samples_per_shard=int(cfg["samples_per_shard"]),
         **arguments,
     )

@@ -31,7 +31,7 @@ from omegaconf import DictConfig
 from semdrive.dataset.datamodule import images_to_float
 from semdrive.driving.interventions import PathCursor
 from semdrive.driving.vehicle import VehicleState
-from semdrive.experiment import evaluated_checkpoint, prepare
+from semdrive.experiment import evaluated_checkpoint, load_trained_module
 from semdrive.models.driving import DrivingModel
 from semdrive.world.state import AgentState
 
@@ -171,12 +171,11 @@ class ModelDriver:
 
 def load_model_driver(cfg: DictConfig, perceive_every_n_steps: int) -> ModelDriver:
     """The experiment's evaluated checkpoint (``best.ckpt``, the lowest validation loss, as
-    evaluation and the report use) as a driver, built through the training config."""
+    evaluation and the report use) as a driver, built from the checkpoint alone (its model
+    config and data contract are in it: no training data is read)."""
     checkpoint = evaluated_checkpoint(cfg.checkpoint_dir)
-    cfg, datamodule, module = prepare(cfg)
-    state = torch.load(checkpoint, map_location="cpu", weights_only=False)["state_dict"]
-    module.load_state_dict(state)
-    stride = int(datamodule.stats.stride)
+    module, contract = load_trained_module(checkpoint)
+    stride = int(contract["stride"])
     if stride % perceive_every_n_steps:
         raise ValueError(
             f"the model's history stride ({stride} steps) must be a multiple of "
@@ -185,7 +184,7 @@ def load_model_driver(cfg: DictConfig, perceive_every_n_steps: int) -> ModelDriv
     log.info("driver %s: %s, inputs %s", cfg.experiment.name, checkpoint, module.net.inputs)
     return ModelDriver(
         module.net,
-        int(datamodule.history),
+        int(contract["history"]),
         stride // perceive_every_n_steps,
         str(cfg.experiment.name),
         int(cfg.seed),

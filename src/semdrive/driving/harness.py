@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from semdrive.config import known_values
 from semdrive.driving.camera_view import CameraView
 from semdrive.driving.chapters import TestChapter
 from semdrive.driving.drivers import CommandView
@@ -76,6 +77,13 @@ COMPLETION_MARGIN_M = 2.0
 SUMO_REFERENCE_TYPE = "sumo_reference"
 
 
+#: The keys of conf/drive.yaml's ``drive:`` that the stage reads, not the harness.
+DRIVE_STAGE_KEYS = (
+    "out_root", "chapters", "clusters_file", "workers", "max_chapter_s", "torch_threads",
+    "score", "plots", "video_frames", "fault_injection",
+)  # fmt: skip
+
+
 @dataclass(frozen=True)
 class DriveSettings:
     """The ``drive:`` thresholds of conf/drive.yaml (see there)."""
@@ -97,7 +105,9 @@ class DriveSettings:
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> DriveSettings:
-        values = {k: v for k, v in cfg.items() if k in cls.__dataclass_fields__}
+        """From conf/drive.yaml's ``drive:`` section; its other keys (``DRIVE_STAGE_KEYS``:
+        what the stage reads) pass, every other key is refused."""
+        values = known_values(cls, cfg, "drive", also=DRIVE_STAGE_KEYS)
         values["vehicle"] = VehicleConfig.from_config(cfg.get("vehicle"))
         if values.get("route_source", "truth") not in ("truth", "gps"):
             raise ValueError(

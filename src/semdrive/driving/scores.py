@@ -22,12 +22,14 @@ events: route, chapter, time_s, x_m, y_m, kind, detail.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 import pandas as pd
+
+from semdrive.config import known_values
 
 EVENT_KINDS = (
     "collision_vehicle",
@@ -85,10 +87,7 @@ class ScoreConfig:
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any] | None) -> ScoreConfig:
         """From a config mapping (None: defaults); ``penalties`` overrides single factors."""
-        cfg = dict(cfg or {})
-        unknown = set(cfg) - {f.name for f in fields(cls)}
-        if unknown:
-            raise ValueError(f"scores: unknown keys {sorted(unknown)}")
+        cfg = known_values(cls, cfg, "drive.score")
         penalties = {
             **_PENALTIES,
             **{k: float(v) for k, v in dict(cfg.pop("penalties", None) or {}).items()},

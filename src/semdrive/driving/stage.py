@@ -38,6 +38,7 @@ import pandas as pd
 import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from semdrive.config import known_values
 from semdrive.dataset.shards import SplitSpec
 from semdrive.driving.camera_view import CameraView
 from semdrive.driving.chapters import TestChapter, cut_chapter, read_test_chapters
@@ -101,10 +102,7 @@ class FaultInjection:
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any] | None) -> FaultInjection:
-        cfg = dict(cfg or {})
-        unknown = set(cfg) - {"chapter", "step", "attempts"}
-        if unknown:
-            raise ValueError(f"drive.fault_injection: unknown keys {sorted(unknown)}")
+        cfg = known_values(cls, cfg, "drive.fault_injection")
         chapter = cfg.get("chapter")
         step = cfg.get("step")
         return cls(
@@ -148,7 +146,7 @@ _DRIVERS: dict[str, Any] = {}
 
 def _drive_world(cfg: Mapping[str, Any], map_name: str) -> DriveWorld:
     if map_name not in _WORLDS:
-        _WORLDS[map_name] = DriveWorld(DataLayout(cfg["data_dir"]), map_name, cfg["world"])
+        _WORLDS[map_name] = DriveWorld(DataLayout(cfg["paths"]["data_dir"]), map_name, cfg["world"])
     return _WORLDS[map_name]
 
 
@@ -231,7 +229,7 @@ def _route_view(cfg: Mapping[str, Any], world: DriveWorld, chapter: TestChapter,
 
 def _features_render_px(cfg: Mapping[str, Any], chapter: TestChapter) -> int:
     """The size the features stage drew its renders at (the models saw them resized)."""
-    folder = DataLayout(cfg["data_dir"]).annotated / chapter.route / "here"
+    folder = DataLayout(cfg["paths"]["data_dir"]).annotated / chapter.route / "here"
     png = next(folder.rglob("*.png"), None)
     image = None if png is None else cv2.imread(str(png))
     if image is None:
@@ -291,7 +289,7 @@ def driver_name_of(cfg: Mapping[str, Any]) -> str:
 
 def _chapters(cfg: DictConfig) -> list[TestChapter]:
     """The test chapters to drive, each cut to ``drive.max_chapter_s`` where that is set."""
-    data = DataLayout(cfg.data_dir)
+    data = DataLayout(cfg.paths.data_dir)
     splits = cfg.world.pipeline.splits
     spec = SplitSpec(tuple(splits.get("val") or ()), tuple(splits.get("test") or ()))
     nets = {name: data.world / f"{name}.net.xml" for name in cfg.world.maps}
@@ -387,18 +385,24 @@ def drive_stage(cfg: DictConfig) -> dict[str, Any]:
     """Drive every test chapter with the configured driver; write and return the metrics.
     Chapters whose worker died on every attempt are logged and left out of the scores; where
     none was driven the outputs are still written, then the stage raises."""
+    # training's callbacks are not a drive's; with no experiment there is no checkpoint or run
+    unused = (
+        ("callbacks",) if cfg.driver == "model" else ("callbacks", "checkpoint_dir", "run_file")
+    )
+    with open_dict(cfg):
+        for key in unused:
+            if key in cfg.keys():  # noqa: SIM118 (`in cfg` would resolve it)
+                del cfg[key]
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    # a misspelt key: at once, not in every worker
+    DriveSettings.from_config(plain["drive"])
+    ScoreConfig.from_config(plain["drive"].get("score"))
+    FaultInjection.from_config(plain["drive"].get("fault_injection"))
     name = driver_name(cfg)
     chapters = _chapters(cfg)
     if not chapters:
-        raise ValueError(f"{cfg.data_dir}: the world has no test chapters to drive")
+        raise ValueError(f"{cfg.paths.data_dir}: the world has no test chapters to drive")
     out_dir = Path(cfg.drive.out_root) / name
-    if cfg.driver != "model":  # no experiment: nothing of a checkpoint or run to resolve
-        with open_dict(cfg):
-            for key in ("checkpoint_dir", "run_file"):
-                if key in cfg.keys():  # noqa: SIM118 (`in cfg` would resolve it)
-                    del cfg[key]
-    FaultInjection.from_config(cfg.drive.get("fault_injection"))  # a misspelt key: at once
-    plain = OmegaConf.to_container(cfg, resolve=True)
     spec = read_cache_spec(cfg.data.perception_dir) if cfg.driver == "model" else None
     with atomic_dir(out_dir) as tmp:
         scratch = tmp / ".sumo"

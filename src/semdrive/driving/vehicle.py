@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from semdrive.config import known_values
 from semdrive.sensors.can import curvature_for_wheel_deg, wheel_deg_for_curvature
 
 STRAIGHT_ARC_RAD = 1e-9  # below this heading change a step is integrated as a straight line
@@ -38,11 +39,8 @@ class VehicleConfig:
     def from_config(cls, cfg: Mapping[str, Any] | None) -> VehicleConfig:
         """From a config mapping (None: the defaults); unknown keys are an error, not ignored,
         so a misspelt limit cannot silently fall back to its default."""
-        cfg = dict(cfg or {})
-        unknown = set(cfg) - {f.name for f in fields(cls)}
-        if unknown:
-            raise ValueError(f"vehicle: unknown keys {sorted(unknown)}")
-        return cls(**{k: float(v) for k, v in cfg.items()})
+        values = known_values(cls, cfg, "drive.vehicle")
+        return cls(**{k: float(v) for k, v in values.items()})
 
 
 @dataclass(frozen=True)

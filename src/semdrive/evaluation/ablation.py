@@ -39,12 +39,12 @@ def _job(cfg: DictConfig, dropped: int | None) -> RunJob:
         f"+experiment={cfg.experiment}",
         f"world={cfg.world.name}",
         f"size={cfg.training_size}",
-        f"data_dir={cfg.data_dir}",
+        f"paths.data_dir={cfg.paths.data_dir}",
         f"checkpoint_dir={run_dir}/checkpoint",
         f"run_file={cfg.runs_dir}/{name}.json",
         f"data.drop_feature_groups=[{'' if dropped is None else dropped}]",
-        f"mlflow.run_name=ablation_{name}",
-        f"+mlflow.tags.ablation_dropped_group={'none' if dropped is None else dropped}",
+        f"logger.run_name=ablation_{name}",
+        f"+logger.tags.ablation_dropped_group={'none' if dropped is None else dropped}",
         *(cfg.get("overrides") or []),
     )
     evaluate = (f"evaluation.out_dir={run_dir}/evaluation", *(cfg.get("evaluate_overrides") or []))

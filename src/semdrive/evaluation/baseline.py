@@ -130,14 +130,14 @@ def run_baseline(cfg: DictConfig) -> dict[str, dict[str, float]]:
         tolerance_kmh=float(cfg.evaluation.tolerance_kmh),
         subsets=subsets,
     )
-    mlflow.set_tracking_uri(cfg.mlflow.tracking_uri)
-    mlflow.set_experiment(cfg.mlflow.experiment_name)
+    mlflow.set_tracking_uri(cfg.logger.tracking_uri)
+    mlflow.set_experiment(cfg.logger.experiment_name)
     tags = {
         "experiment": str(cfg.name),
         "paper_model_id": inputs_text(can, last),
         "size": str(cfg.training_size),
         "world": str(cfg.world.name),
-        "data_dir": str(cfg.data_dir),
+        "data_dir": str(cfg.paths.data_dir),
         "seed": str(gbm.get("random_state", 0)),
         "model_parts": json.dumps(MODEL_PARTS, ensure_ascii=False),
         "evaluated_on": str(cfg.shards_dir),

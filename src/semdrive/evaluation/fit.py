@@ -75,9 +75,9 @@ def open_tracking(job: RunJob) -> None:
     from semdrive.config import load_config
 
     cfg = load_config("train", list(job.overrides))
-    client = MlflowClient(tracking_uri=cfg.mlflow.tracking_uri)
-    if client.get_experiment_by_name(cfg.mlflow.experiment_name) is None:
-        client.create_experiment(cfg.mlflow.experiment_name)
+    client = MlflowClient(tracking_uri=cfg.logger.tracking_uri)
+    if client.get_experiment_by_name(cfg.logger.experiment_name) is None:
+        client.create_experiment(cfg.logger.experiment_name)
 
 
 def run_jobs(jobs: Sequence[RunJob], workers: int) -> dict[str, dict[str, Any]]:

@@ -623,7 +623,7 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
         tmp.write_text(markdown)
     written = {"table": str(out_dir / "results.md"), "claims": verdicts, "lights": lights}
     # closed loop (`semdrive drive`): only where <data_dir>/drive exists
-    closed_loop = write_closed_loop(Path(cfg.data_dir) / "drive", out_dir, experiments, table)
+    closed_loop = write_closed_loop(Path(cfg.paths.data_dir) / "drive", out_dir, experiments, table)
     if closed_loop:
         written["closed_loop"] = [str(p) for p in closed_loop]
     tolerance_figure(table, out_dir / "tolerance_bands.png", title)

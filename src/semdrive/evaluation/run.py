@@ -1,11 +1,11 @@
 """The ``clusters`` and ``evaluate`` stages.
 
 ``clusters`` fits the human drivelet clusters of H once, on the evaluation split.
-``evaluate`` loads an experiment's last checkpoint, predicts the test split (one frame in
-``data.test_every_n_frames``), and writes ``<out_dir>/predictions.parquet`` and
+``evaluate`` loads an experiment's evaluated checkpoint (``best.ckpt``), predicts the test
+split (one frame in ``data.test_every_n_frames``), and writes ``<out_dir>/predictions.parquet`` and
 ``<out_dir>/metrics.json`` (a DVC metrics file: A_delta, A_v and sample counts on S, A, B,
 C; H on S; the tolerance bands). The same metrics go to the experiment's MLflow run, the one
-its training wrote (``<checkpoint_dir>/mlflow_run_id.txt``), as ``test/<subset>/<metric>``.
+its training wrote (the run id in ``run_file``), as ``test/<subset>/<metric>``.
 """
 
 from __future__ import annotations

@@ -44,13 +44,14 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from semdrive.contracts import PERCEPTION_FILE
 from semdrive.io import atomic_dir, write_json
 from semdrive.perception.segmentation import FrozenSegmentation, load_segmentation
 from semdrive.recording.reader import read_recordings
 from semdrive.recording.schema import CAMERA_FRONT
 
 log = logging.getLogger(__name__)
-CACHE_FILE = "perception.json"
+CACHE_FILE = PERCEPTION_FILE  # semdrive.contracts: the one name of the file
 ARRAYS = ("features", "masks", "flow")
 
 

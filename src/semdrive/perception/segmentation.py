@@ -277,10 +277,14 @@ def load_segmentation(
     ``checkpoint`` is the ``segmentation`` stage's ``model.pt``, a Lightning checkpoint of
     :class:`SegmentationModule`, or a plain torchvision state dict (for real data: a
     Cityscapes-trained LR-ASPP / DeepLabV3-MobileNetV3 with the 19 train ids; ``arch`` names
-    which, default LR-ASPP). Random weights (``None``) only make sense for tests and plumbing.
+    which, default LR-ASPP). Random weights (``None`` or no such file: nothing is downloaded)
+    only make sense for tests and plumbing.
     """
-    if checkpoint is None:
-        log.warning("segmentation network with random weights: its masks carry no information")
+    if checkpoint is None or not Path(checkpoint).is_file():
+        log.warning(
+            "no segmentation checkpoint %s: random weights, its masks carry no information",
+            checkpoint,
+        )
         net = SegmentationNet(arch or DEFAULT_ARCH, num_classes)
         return FrozenSegmentation(net).to(device)
     state, arch, num_classes, size = _read_any_checkpoint(checkpoint, arch, num_classes)

@@ -15,6 +15,7 @@ import torch
 from lightning.pytorch import LightningModule
 from torchmetrics import MeanSquaredError
 
+from semdrive.contracts import MODEL_RECORD_KEY
 from semdrive.models.batch import DrivingBatch
 from semdrive.models.driving import DrivingModel, DrivingPrediction
 from semdrive.training.schedule import WarmupCosine
@@ -49,6 +50,13 @@ class ImitationModule(LightningModule):
 
     #: Whether the module trains the driving model against a discriminator.
     human_like = False
+    #: What rebuilds this module without the training data (``semdrive.experiment
+    #: .model_record``); saved into every checkpoint, so a checkpoint loads on its own.
+    model_record: dict[str, Any] | None = None
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        if self.model_record is not None:
+            checkpoint[MODEL_RECORD_KEY] = self.model_record
 
     def describe(self) -> dict[str, object]:
         """The model's parts (the driving model's and the training's), as the run's

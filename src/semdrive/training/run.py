@@ -20,7 +20,8 @@ from typing import Any
 
 import lightning as L
 import numpy as np
-from lightning.pytorch.callbacks import EarlyStopping, LearningRateMonitor, ModelCheckpoint
+from hydra.utils import instantiate
+from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import MLFlowLogger
 from omegaconf import DictConfig, OmegaConf
 
@@ -91,28 +92,11 @@ def sequences_seen(trainer: L.Trainer) -> int:
     return int(batches) * batch * int(trainer.world_size)
 
 
-def training_callbacks(cfg: DictConfig, checkpoint_dir: Path) -> list[L.Callback]:
-    """The best (``best.ckpt``, lowest ``val/loss``) and the last checkpoint (``last.ckpt``,
-    for resuming), the learning rate into MLflow, the loss history, and early stopping on
-    ``val/loss`` when ``size.early_stopping_patience`` is set (its state is in the
-    checkpoints, so a resumed run keeps counting)."""
-    callbacks: list[L.Callback] = [
-        ModelCheckpoint(
-            dirpath=checkpoint_dir,
-            filename=BEST_CHECKPOINT.removesuffix(".ckpt"),
-            monitor="val/loss",
-            mode="min",
-            save_last=True,
-            save_top_k=1,
-            auto_insert_metric_name=False,
-        ),
-        LearningRateMonitor(logging_interval="step"),
-        EpochHistory(),
-    ]
-    patience = cfg.size.get("early_stopping_patience")
-    if patience:
-        callbacks.append(EarlyStopping(monitor="val/loss", mode="min", patience=int(patience)))
-    return callbacks
+def training_callbacks(cfg: DictConfig) -> list[L.Callback]:
+    """The callbacks of ``cfg.callbacks`` (conf/callbacks/), each built with ``instantiate``;
+    a null entry is left out. Their state is in the checkpoints, so a resumed run keeps it."""
+    nodes = cfg.get("callbacks") or {}
+    return [instantiate(node) for node in nodes.values() if node is not None]
 
 
 def train(cfg: DictConfig) -> dict[str, Any]:
@@ -130,10 +114,8 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     elif ckpt_path is None:  # a fresh run: no checkpoint of an earlier one is left to mix in
         for name in (BEST_CHECKPOINT, LAST_CHECKPOINT):
             (checkpoint_dir / name).unlink(missing_ok=True)
-    logger = MLFlowLogger(
-        experiment_name=cfg.mlflow.experiment_name,
-        tracking_uri=cfg.mlflow.tracking_uri,
-        run_name=cfg.mlflow.get("run_name") or cfg.experiment.name,
+    logger: MLFlowLogger = instantiate(
+        cfg.logger,
         run_id=read_run_id(run_file) if resume else None,
         tags={
             "experiment": cfg.experiment.name,
@@ -142,14 +124,14 @@ def train(cfg: DictConfig) -> dict[str, Any]:
             "world": str(cfg.world.name),
             "seed": str(cfg.seed),  # the report's mean ± std runs over seeds
             "model_parts": json.dumps(module.describe()),
-            **{str(k): str(v) for k, v in (cfg.mlflow.get("tags") or {}).items()},
+            **{str(k): str(v) for k, v in (cfg.logger.get("tags") or {}).items()},
         },
     )
     if not resume:
         logger.log_hyperparams(_flat_params(cfg))
     update_run_file(run_file, run_id=logger.run_id, experiment=cfg.experiment.name,
                     seed=int(cfg.seed), started=_now())  # fmt: skip
-    callbacks = training_callbacks(cfg, checkpoint_dir)
+    callbacks = training_callbacks(cfg)
     clip = {  # the same norm for every model; manual optimisation (the GAN) clips itself
         "gradient_clip_val": module.gradient_clip_val if module.automatic_optimization else None
     }
@@ -183,18 +165,20 @@ def train(cfg: DictConfig) -> dict[str, Any]:
 def training_summary(trainer: L.Trainer, callbacks: list[L.Callback]) -> dict[str, Any]:
     """What a run was given and got (deterministic for a seeded run): epochs, sequences, the
     best epoch and its validation loss, the cap, the loss history."""
-    best = next(c for c in callbacks if isinstance(c, ModelCheckpoint))
-    history = next(c for c in callbacks if isinstance(c, EpochHistory)).epochs
+    best = next((c for c in callbacks if isinstance(c, ModelCheckpoint)), None)
+    recorder = next((c for c in callbacks if isinstance(c, EpochHistory)), None)
+    history = recorder.epochs if recorder is not None else []
     val = [row.get("val_loss", float("inf")) for row in history]
     best_epoch = int(history[int(np.argmin(val))]["epoch"]) if history else None
-    score = best.best_model_score
+    score = best.best_model_score if best is not None else None
+    epochs = int(trainer.current_epoch)  # finished epochs, a resumed run's included
     return {
-        "epochs": len(history),
+        "epochs": epochs,
         "max_epochs": int(trainer.max_epochs or 0),
         "sequences": sequences_seen(trainer),
         "best_epoch": best_epoch,
         "best_val_loss": None if score is None else float(score),
-        "stopped_early": bool(trainer.should_stop and len(history) < (trainer.max_epochs or 0)),
+        "stopped_early": bool(trainer.should_stop and epochs < (trainer.max_epochs or 0)),
         "history": history,
     }
 

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import maximum_filter1d
 
+from semdrive.config import known_values
 from semdrive.world.path import RESAMPLE_STEP_M, PathSmoothing, curve_curvatures
 
 SPEED_LEVELS_MPS = np.arange(1.0, 40.5, 0.5)  # candidate speeds of the plan
@@ -63,13 +64,16 @@ class HumanDriving:
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any] | None) -> HumanDriving:
-        cfg = dict(cfg or {})
-        unknown = set(cfg) - {"path", "lateral_budget"}
-        if unknown:
-            raise ValueError(f"human_driving: unknown keys {sorted(unknown)}")
+        cfg = known_values(cls, cfg, "world.human_driving")
         return cls(
-            PathSmoothing(**dict(cfg.get("path") or {})),
-            LateralBudget(**dict(cfg.get("lateral_budget") or {})),
+            PathSmoothing(
+                **known_values(PathSmoothing, cfg.get("path"), "world.human_driving.path")
+            ),
+            LateralBudget(
+                **known_values(
+                    LateralBudget, cfg.get("lateral_budget"), "world.human_driving.lateral_budget"
+                )
+            ),
         )
 
 

@@ -10,6 +10,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from semdrive.config import known_values
 from semdrive.world.sumo_terms import VEHICLE_CLASSES
 
 
@@ -44,11 +45,8 @@ class TrafficSettings:
 
     @classmethod
     def from_config(cls, traffic: Mapping[str, Any]) -> TrafficSettings:
-        known = {f for f in cls.__dataclass_fields__}
-        unknown = set(traffic) - known
-        if unknown:
-            raise ValueError(f"unknown traffic settings: {sorted(unknown)}")
-        values = dict(traffic)
+        values = known_values(cls, traffic, "world.traffic")
+        known = set(cls.__dataclass_fields__)
         if "vehicle_mix" in values:
             mix = dict(values["vehicle_mix"])
             bad = set(mix) - set(VEHICLE_CLASSES)
