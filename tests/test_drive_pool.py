@@ -66,7 +66,7 @@ def test_fault_injection_config() -> None:
     on = FaultInjection.from_config({"chapter": "helsinki_00:1", "step": 5, "attempts": [1]})
     assert on.hook("helsinki_00:1", 2) is None and on.hook("countryside_00:1", 1) is None
     assert on.hook("helsinki_00:1", 1) is not None
-    with pytest.raises(ValueError, match="fault_injection: unknown key .chapters."):
+    with pytest.raises(ValueError, match=r"fault_injection: unknown key .chapters."):
         FaultInjection.from_config({"chapters": "helsinki_00:1"})
 
 

@@ -73,7 +73,7 @@ def test_driver_profiles_are_checked() -> None:
         driver_profiles({"normal": {**ok, "speedFactor": 1.0}})  # SUMO keys go under sumo:
     with pytest.raises(ValueError, match="no driver_profiles"):
         driver_profiles({})
-    with pytest.raises(ValueError, match="human_driving: unknown key .paths."):
+    with pytest.raises(ValueError, match=r"human_driving: unknown key .paths."):
         HumanDriving.from_config({"paths": {}})
 
 

@@ -245,7 +245,7 @@ def test_count_red_light_crossings() -> None:
 
 
 def test_traffic_settings_reject_unknown_keys() -> None:
-    with pytest.raises(ValueError, match="traffic: unknown key .vehicles_per_hour."):
+    with pytest.raises(ValueError, match=r"traffic: unknown key .vehicles_per_hour."):
         TrafficSettings.from_config({"step_s": 0.1, "vehicles_per_hour": 5})
 
 
