@@ -50,7 +50,6 @@ drive:
     max_decel_mps2: 4.0
     max_steering_rate_deg_s: 400.0
     max_steering_wheel_deg: 540.0
-    command_horizon_s: 1.0   # the models predict the human's command 1 s ahead
   score:                     # PilotNet's autonomy and CARLA-leaderboard-style penalties
     intervention_penalty_s: 6.0
     speeding_tolerance_kmh: 5.0

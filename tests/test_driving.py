@@ -23,7 +23,6 @@ from semdrive.driving.vehicle import (
     VehicleConfig,
     VehicleState,
     curvature_of_steering,
-    follow_drivelet,
     steering_for_curvature,
     step,
 )
@@ -85,11 +84,7 @@ def test_limits_of_acceleration_steering_and_speed() -> None:
     assert turned.steering_wheel_deg == CFG.max_steering_wheel_deg
 
 
-def test_follow_drivelet_moves_a_share_of_the_way() -> None:
-    state = VehicleState(0.0, 0.0, 0.0, 10.0, 20.0)
-    steering_deg, speed_mps = follow_drivelet(state, 120.0, 72.0, 0.1, CFG)
-    assert steering_deg == pytest.approx(30.0)
-    assert speed_mps == pytest.approx(11.0)
+def test_vehicle_config_refuses_a_misspelt_key() -> None:
     assert VehicleConfig.from_config(None) == CFG
     assert VehicleConfig.from_config({"wheelbase_m": 3}).wheelbase_m == 3.0
     with pytest.raises(ValueError, match="unknown"):

@@ -137,9 +137,29 @@ def test_every_experiment_predicts_drivelets(name: str, no_downloads: None) -> N
         assert prediction.attention.shape == (B, K, 19)
     else:
         assert prediction.attention is None
+    # the command at t (what drives in closed loop), beside the paper's t+1..t+3 s
+    assert prediction.command.shape == (B, 2)
+    torch.testing.assert_close(
+        prediction.command_real, prediction.command * module.net.target_std + module.net.target_mean
+    )
     losses = module.net.compute_loss(batch, prediction)
-    assert set(losses) == {"loss", "next_action_loss", "drivelet_loss"}
+    assert set(losses) == {"loss", "next_action_loss", "drivelet_loss", "command_loss"}
     assert losses["loss"].ndim == 0 and losses["loss"] > 0
+
+
+def test_the_command_term_trains_the_command_at_t() -> None:
+    """The loss's command term is SmoothL1 against batch["command"], weighted; it leaves the
+    paper's t+1 s term alone."""
+    module = build("maps_only")
+    batch = tiny_batch()
+    prediction = module(batch)
+    exact = {**batch, "command": prediction.command.detach()}
+    losses = module.net.compute_loss(exact, prediction)
+    assert float(losses["command_loss"]) == 0.0
+    far = module.net.compute_loss(
+        {**batch, "command": prediction.command.detach() + 10}, prediction
+    )
+    assert float(far["command_loss"]) > 9 and far["next_action_loss"] == losses["next_action_loss"]
 
 
 @pytest.mark.parametrize("size", ["embedded", "paper"])

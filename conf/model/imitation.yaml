@@ -23,6 +23,7 @@ net:
   feature_dim: ${shards_feature_dim:${oc.select:data.shards_dir,null}}
   render_key: here            # here | tomtom: which visual map render the model reads
   drivelet_loss_weight: 1.0   # SmoothL1 on the t+1..t+3 s drivelet, next to the t+1 s term
+  command_loss_weight: 1.0    # SmoothL1 on the command at t: what drives in closed loop
   smooth_l1_beta: 1.0
   camera: null
   visual_map: null

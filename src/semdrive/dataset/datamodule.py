@@ -119,11 +119,19 @@ class SampleDecoder:
         out["features"] = torch.from_numpy(np.load(io.BytesIO(sample["feat.npy"])))
         if self.dropped_feature_columns:  # feature-group ablation: the group carries nothing
             out["features"][:, self.dropped_feature_columns] = 0.0
-        target = torch.from_numpy(np.load(io.BytesIO(sample["target.npy"])))
-        out["target_raw"] = target
-        out["target"] = (target - self.mean) / self.std
+        out.update(self.targets(torch.from_numpy(np.load(io.BytesIO(sample["target.npy"]))), meta))
         out["meta"] = meta
         return out
+
+    def targets(self, target: torch.Tensor, meta: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """What a model learns to output: the drivelet (t+1..t+3 s) raw and normalised, and
+        the human's command at t (``meta["current"]``), normalised."""
+        now = torch.tensor(meta["current"], dtype=target.dtype)
+        return {
+            "target_raw": target,
+            "target": (target - self.mean) / self.std,
+            "command": (now - self.mean) / self.std,
+        }
 
     def history_frames(self, meta: Mapping[str, Any]) -> list[int]:
         """Frame numbers of the sample's K history steps, oldest first."""
@@ -212,9 +220,7 @@ class IndexedSamples(Dataset):
         if decoder.dropped_feature_columns:
             features[:, decoder.dropped_feature_columns] = 0.0
         out["features"] = features
-        target = torch.from_numpy(np.array(self.index.target[row]))
-        out["target_raw"] = target
-        out["target"] = (target - decoder.mean) / decoder.std
+        out.update(decoder.targets(torch.from_numpy(np.array(self.index.target[row])), meta))
         out["meta"] = meta
         return out
 

@@ -165,8 +165,11 @@ class ModelDriver:
 
     @torch.inference_mode()
     def predict(self) -> np.ndarray:
-        """(3, 2): predicted (steering-wheel deg, speed km/h) at t+1, t+2, t+3 s."""
-        return self.net(self.batch()).drivelet_real[0].numpy().astype(np.float64)
+        """(4, 2): predicted (steering-wheel deg, speed km/h) now (row 0: the command the
+        car is given) and at t+1, t+2, t+3 s."""
+        prediction = self.net(self.batch())
+        rows = torch.cat([prediction.command_real[:, None], prediction.drivelet_real], dim=1)
+        return rows[0].numpy().astype(np.float64)
 
 
 def load_model_driver(cfg: DictConfig, perceive_every_n_steps: int) -> ModelDriver:

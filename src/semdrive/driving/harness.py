@@ -52,7 +52,6 @@ from semdrive.driving.vehicle import (
     VehicleConfig,
     VehicleState,
     curvature_of_steering,
-    follow_drivelet,
     steering_for_curvature,
     step,
 )
@@ -544,10 +543,10 @@ class ChapterDrive:
             j = min(k + 1, self.n_human - 1)
             accel = (float(self.h["speed_mps"][j]) - state.speed_mps) / self.dt
             return self._human_state(j, accel), prediction
-        steering, speed = follow_drivelet(
-            state, float(prediction[0, 0]), float(prediction[0, 1]), self.dt, self.s.vehicle
-        )
-        return step(state, steering, speed, self.dt, self.s.vehicle), prediction
+        # the model's command at t, applied at once as the command drivers' (within the wheel's
+        # rate and a human's acceleration: semdrive.driving.vehicle.step)
+        steering_deg, speed_kmh = float(prediction[0, 0]), float(prediction[0, 1])
+        return step(state, steering_deg, speed_kmh / 3.6, self.dt, self.s.vehicle), prediction
 
     def _perceive(self, state: VehicleState, world: dict[str, Any]) -> tuple[dict, Any]:
         """The model's inputs of this step: camera keys and route keys."""

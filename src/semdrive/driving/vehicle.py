@@ -1,8 +1,8 @@
 """The ego's motion in closed loop: a kinematic bicycle model with human limits.
 
-The model predicts the steering-wheel angle and speed the human commanded ``command_horizon_s``
-ahead; ``follow_drivelet`` turns that into this step's targets and ``step`` moves the car
-toward them within the limits of the wheel and of a human's acceleration. Steering and
+Every driver gives a steering-wheel angle and a speed for now (a model its predicted command at
+t, not its t+1 s prediction, which would turn a second early); ``step`` moves the car toward
+them within the limits of the wheel and of a human's acceleration. Steering and
 curvature are related exactly as the recorded CAN data was made (``semdrive.sensors.can``,
 without its noise and lag), so a model that reproduces the recorded angle drives the recorded
 path.
@@ -33,7 +33,6 @@ class VehicleConfig:
     max_decel_mps2: float = 4.0
     max_steering_rate_deg_s: float = 400.0  # of the steering wheel
     max_steering_wheel_deg: float = 540.0
-    command_horizon_s: float = 1.0  # how far ahead the model's first predicted step lies
 
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any] | None) -> VehicleConfig:
@@ -117,27 +116,3 @@ def step(
         steering_wheel_deg=wheel_deg,
         accel_mps2=accel_mps2,
     )
-
-
-def follow_drivelet(
-    state: VehicleState,
-    predicted_steering_deg: float,
-    predicted_speed_kmh: float,
-    dt_s: float,
-    cfg: VehicleConfig,
-) -> tuple[float, float]:
-    """This step's (steering_target_deg, speed_target_mps) for a prediction of the human's
-    wheel angle and speed ``command_horizon_s`` ahead.
-
-    The prediction is where the human will be in one horizon, not where they are now: jumping
-    to it at once would turn the wheel a second early and cut every corner (and brake a second
-    early). So the controller moves ``dt / horizon`` of the remaining way toward it per step: a
-    first-order lag with a time constant of about one horizon (not a linear ramp), which still
-    turns a little early, as the CAN steering already leads the path.
-    """
-    share = min(dt_s / cfg.command_horizon_s, 1.0)
-    steering_target_deg = state.steering_wheel_deg + share * (
-        predicted_steering_deg - state.steering_wheel_deg
-    )
-    speed_target_mps = state.speed_mps + share * (predicted_speed_kmh / 3.6 - state.speed_mps)
-    return float(steering_target_deg), float(speed_target_mps)

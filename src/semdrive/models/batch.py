@@ -18,6 +18,9 @@ masks       float32 (B, K, 19, mh, mw)          cached confidence masks in [0, 1
 features    float32 (B, K, F)                   encoded semantic map vector n_t per step
 target      float32 (B, 3, 2)                   human (steering, speed) at t+1, t+2, t+3 s,
                                                 normalised with the training split's stats
+command     float32 (B, 2)                      human (steering, speed) at t, normalised the
+                                                same way: the command that drives in closed
+                                                loop (t+1..t+3 stay the paper's outputs)
 =========== =================================== =============================================
 
 ``target[:, 0]`` is the t+1 s action the paper evaluates; ``target[:, :, 0]`` is the
@@ -56,6 +59,7 @@ class DrivingBatch(TypedDict, total=False):
     masks: Tensor
     features: Tensor
     target: Tensor
+    command: Tensor
 
 
 @dataclass(frozen=True)
@@ -123,6 +127,7 @@ def random_batch(
         tomtom=uniform(b, k, 3, *map_hw),
         features=torch.randn(b, k, feature_dim, generator=generator).to(device),
         target=torch.randn(b, HORIZON, len(SIGNALS), generator=generator).to(device),
+        command=torch.randn(b, len(SIGNALS), generator=generator).to(device),
     )
     batch["camera_features"] = uniform(b, k, *cache_feature_shape)
     batch["flow"] = torch.randn(b, k, 2, *cache_mask_hw, generator=generator).to(device)

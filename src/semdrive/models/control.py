@@ -2,7 +2,8 @@
 
 Steering and speed depend on different cues (road geometry versus traffic and rules), so
 each gets its own head, as in Hecker et al. 2018. Each head is FC 64-64-32 and a linear
-output of ``horizon`` values: its signal at t+1, t+2, t+3 s, the drivelet.
+output of ``1 + horizon`` values: its signal now (t, the command that drives in closed loop)
+and at t+1, t+2, t+3 s (the drivelet, the paper's outputs).
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ from semdrive.models.layers import MLP
 
 
 class ControlHeads(nn.Module):
-    """Concatenated latents (B, in_dim) -> drivelet (B, horizon, 2) of (steering, speed).
+    """Concatenated latents (B, in_dim) -> (B, 1 + horizon, 2) of (steering, speed): the
+    command at t, then the drivelet.
 
     The output is in the normalised units of the targets (see :mod:`semdrive.models.batch`).
     """
@@ -27,8 +29,8 @@ class ControlHeads(nn.Module):
     ) -> None:
         super().__init__()
         self.horizon = horizon
-        self.steering = MLP(in_dim, hidden, out_dim=horizon)
-        self.speed = MLP(in_dim, hidden, out_dim=horizon)
+        self.steering = MLP(in_dim, hidden, out_dim=1 + horizon)
+        self.speed = MLP(in_dim, hidden, out_dim=1 + horizon)
 
     def forward(self, latents: Tensor) -> Tensor:
         return torch.stack([self.steering(latents), self.speed(latents)], dim=-1)

@@ -43,6 +43,10 @@ class DrivingPrediction:
     drivelet_real: Tensor
     #: (B, K, 19) map-attention promotion weights per history step, or ``None``.
     attention: Tensor | None = None
+    #: (B, 2) predicted (steering, speed) now, at t, normalised: the command that drives.
+    command: Tensor | None = None
+    #: The same in real units.
+    command_real: Tensor | None = None
 
     @property
     def steering_deg(self) -> Tensor:
@@ -68,6 +72,7 @@ class DrivingModel(nn.Module):
         control: builds the control heads for the summed latent width.
         render_key: which render the visual map reads, ``"here"`` or ``"tomtom"``.
         drivelet_loss_weight: weight of the drivelet term relative to the t+1 s term.
+        command_loss_weight: weight of the term of the command at t (closed loop's input).
         smooth_l1_beta: SmoothL1's switch point from quadratic to linear, normalised units.
     """
 
@@ -81,6 +86,7 @@ class DrivingModel(nn.Module):
         control: Callable[[int], ControlHeads] = ControlHeads,
         render_key: str = "here",
         drivelet_loss_weight: float = 1.0,
+        command_loss_weight: float = 1.0,
         smooth_l1_beta: float = 1.0,
     ) -> None:
         super().__init__()
@@ -96,6 +102,7 @@ class DrivingModel(nn.Module):
         self.control = control(sum(p.out_dim for p in parts))
         self.render_key = render_key
         self.drivelet_loss_weight = drivelet_loss_weight
+        self.command_loss_weight = command_loss_weight
         self.smooth_l1_beta = smooth_l1_beta
         if stats is None:
             stats = NormalisationStats()
@@ -139,8 +146,11 @@ class DrivingModel(nn.Module):
             latents.append(self.visual_map(batch[self.render_key][:, -1]))
         if self.semantic_map is not None:
             latents.append(self.semantic_map(features[:, -1]))
-        drivelet = self.control(torch.cat(latents, dim=1))
-        return DrivingPrediction(drivelet, self.to_real_units(drivelet), attention)
+        actions = self.control(torch.cat(latents, dim=1))
+        command, drivelet = actions[:, 0], actions[:, 1:]
+        return DrivingPrediction(
+            drivelet, self.to_real_units(drivelet), attention, command, self.to_real_units(command)
+        )
 
     def to_real_units(self, normalised: Tensor) -> Tensor:
         """(..., 2) normalised (steering, speed) -> (degrees, km/h)."""
@@ -148,20 +158,23 @@ class DrivingModel(nn.Module):
 
     def compute_loss(self, batch: DrivingBatch, prediction: DrivingPrediction) -> dict[str, Tensor]:
         """Imitation loss: SmoothL1 on (steering, speed) at t+1 s plus, weighted, on the
-        whole drivelet (t+1..t+3 s), in normalised units.
+        whole drivelet (t+1..t+3 s) and on the command at t, in normalised units.
 
         The t+1 s action is the one the paper trains and evaluates; the drivelet term teaches
-        the future actions that the discriminator judges.
+        the future actions that the discriminator judges; the command at t is what the car is
+        given in closed loop (applying a t+1 s prediction now would turn a second early).
         """
         target = batch["target"]
-        next_action = F.smooth_l1_loss(
-            prediction.drivelet[:, 0], target[:, 0], beta=self.smooth_l1_beta
-        )
-        drivelet = F.smooth_l1_loss(prediction.drivelet, target, beta=self.smooth_l1_beta)
+        beta = self.smooth_l1_beta
+        next_action = F.smooth_l1_loss(prediction.drivelet[:, 0], target[:, 0], beta=beta)
+        drivelet = F.smooth_l1_loss(prediction.drivelet, target, beta=beta)
+        command = F.smooth_l1_loss(prediction.command, batch["command"], beta=beta)
         return {
-            "loss": next_action + self.drivelet_loss_weight * drivelet,
+            "loss": next_action + self.drivelet_loss_weight * drivelet
+            + self.command_loss_weight * command,
             "next_action_loss": next_action,
             "drivelet_loss": drivelet,
+            "command_loss": command,
         }
 
     def describe(self) -> dict[str, object]:
