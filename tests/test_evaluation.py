@@ -15,6 +15,8 @@ from semdrive.evaluation.metrics import (
     evaluation_metrics,
     flat_metrics,
     human_likeness,
+    human_likeness_forecast,
+    per_step_windows,
     tolerance_bands,
 )
 from semdrive.evaluation.report import EvaluatedRun
@@ -86,15 +88,38 @@ def test_clusters_round_trip_and_score_the_human_as_fully_human_like(tmp_path) -
     np.testing.assert_allclose(loaded.centres, clusters.centres)
     assert loaded.info["drivelets"] == 400 and loaded.info["split"] == "test"
     table = table_of(human, human)
-    assert human_likeness(table, loaded) == 100.0
+    assert human_likeness_forecast(table, loaded) == 100.0
     # a model that always predicts standing still matches only the standing windows
     standing = np.zeros_like(human)
     still = table_of(human, standing)
     share_standing = 100 * np.mean(np.abs(human[:, 0, 1]) < 10)
-    assert human_likeness(still, loaded) == pytest.approx(share_standing, abs=1.0)
+    assert human_likeness_forecast(still, loaded) == pytest.approx(share_standing, abs=1.0)
     # the same windows clustered once: a second fit with another seed does not change H much,
     # but H is always computed against the stored centres
     assert (loaded.assign(drivelets(table, "human")) == clusters.assign(human)).all()
+
+
+def test_paper_h_reads_the_models_one_second_predictions_of_consecutive_steps() -> None:
+    """The paper's H: the model's window is its t+1 s prediction at t, t+1 and t+2 s, so a
+    model exact at 1 s but wrong further ahead is fully human-like there and not in the
+    forecast reading; windows that run past the chapter's end are left out."""
+    rng = np.random.default_rng(1)
+    kinds = np.array([[0, 0], [0, 50], [300, 15], [-300, 15], [0, 80]], float)
+    n = 60  # seconds of one chapter, one sample per second
+    series = kinds[rng.integers(len(kinds), size=n + 3)] + rng.normal(0, [5, 2], (n + 3, 2))
+    human = np.stack([series[i + 1 : i + 4] for i in range(n)])  # t+1..t+3 s of sample i
+    pred = human.copy()
+    pred[:, 1:, :] = human[rng.permutation(n), 1:, :]  # t+2, t+3 s of other windows
+    table = table_of(human, pred, route="r", chapter=0, frame=np.arange(n) * 10)
+    clusters = DriveletClusters.fit(human, MEAN, STD, n_clusters=5, seed=0)
+    human_windows, model_windows = per_step_windows(table)
+    assert len(human_windows) == n - 2  # the last two samples have no 2 s later sample
+    np.testing.assert_allclose(model_windows, human_windows)
+    assert human_likeness(table, clusters) == 100.0
+    assert human_likeness_forecast(table, clusters) < 90.0
+    # a gap in the samples (a frame 1 s later missing) drops the windows that need it
+    gappy = table.drop(index=[30]).reset_index(drop=True)
+    assert len(per_step_windows(gappy)[0]) == n - 2 - 3
 
 
 def test_clusters_refuse_too_few_drivelets_and_skip_non_finite_ones() -> None:

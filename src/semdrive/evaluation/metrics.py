@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 from sklearn.metrics import mean_squared_error
 
+from semdrive.contracts import RATE_HZ
 from semdrive.evaluation.drivelets import DriveletClusters, drivelets
 
 KMH_PER_MPS = 3.6
@@ -48,13 +49,48 @@ def accuracy(table: pd.DataFrame) -> dict[str, float]:
 
 
 def human_likeness(table: pd.DataFrame, clusters: DriveletClusters) -> float:
-    """H in percent: the share of windows whose predicted drivelet falls in the cluster of
-    the human drivelet of the same window."""
-    if table.empty:
+    """H in percent, the paper's reading (section V-C): the human's window at t+1, t+2,
+    t+3 s against the model's own t+1 s predictions made at t, t+1 and t+2 s, each from
+    that step's observations; the share of windows whose two maneuvers fall in the same
+    cluster. Windows need the samples 1 s and 2 s later of the same chapter; the others
+    are left out (the last two seconds of each chapter)."""
+    human, model = per_step_windows(table)
+    return _same_cluster_percent(clusters, human, model)
+
+
+def human_likeness_forecast(table: pd.DataFrame, clusters: DriveletClusters) -> float:
+    """H in percent from the forecast: the model's t+1..t+3 s drivelet predicted at t alone
+    against the human's drivelet of the same window (a second reading, beside
+    :func:`human_likeness`)."""
+    return _same_cluster_percent(clusters, drivelets(table, "human"), drivelets(table, "pred"))
+
+
+def _same_cluster_percent(
+    clusters: DriveletClusters, human: np.ndarray, model: np.ndarray
+) -> float:
+    if len(human) == 0:
         return float("nan")
-    human = clusters.assign(drivelets(table, "human"))
-    model = clusters.assign(drivelets(table, "pred"))
-    return float(100.0 * np.mean(human == model))
+    return float(100.0 * np.mean(clusters.assign(human) == clusters.assign(model)))
+
+
+def per_step_windows(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3, 2) human and model windows for :func:`human_likeness`: per sample whose chapter
+    holds the samples exactly 1 s and 2 s later (by frame), the human's drivelet and the
+    model's t+1 s predictions of the three samples."""
+    step = RATE_HZ  # frames per second: the 1 s between a window's steps
+    keys = table.set_index(["route", "chapter", "frame"]).index
+    position = pd.Series(np.arange(len(table)), index=keys)
+    later = [
+        position.reindex(pd.MultiIndex.from_arrays(
+            [table["route"], table["chapter"], table["frame"] + k * step]
+        )).to_numpy()
+        for k in (1, 2)
+    ]  # fmt: skip
+    whole = np.isfinite(later[0]) & np.isfinite(later[1])
+    rows = [np.flatnonzero(whole), *(index[whole].astype(np.int64) for index in later)]
+    predicted = table[["pred_steering_deg_1s", "pred_speed_kmh_1s"]].to_numpy(np.float64)
+    model = np.stack([predicted[r] for r in rows], axis=1)
+    return drivelets(table, "human")[rows[0]], model
 
 
 def tolerance_bands(
@@ -84,14 +120,15 @@ def evaluation_metrics(
     tolerance_kmh: float = 1.0 * KMH_PER_MPS,
     subsets: Sequence[str] | None = None,
 ) -> dict[str, dict[str, float]]:
-    """All metrics as ``{subset or situation: {metric: value}}``; H on S only, as in the
-    paper's Table II."""
+    """All metrics as ``{subset or situation: {metric: value}}``; H (both readings) on S only,
+    as in the paper's Table II."""
     out: dict[str, dict[str, float]] = {}
     for name in subsets or subset_names(table):
         rows = table[table[f"in_{name}"].astype(bool)]
         out[name] = accuracy(rows)
         if name == "S" and clusters is not None:
             out[name]["H_percent"] = human_likeness(rows, clusters)
+            out[name]["H_forecast_percent"] = human_likeness_forecast(rows, clusters)
     out.update(tolerance_bands(table, radius_m, tolerance_kmh))
     return out
 

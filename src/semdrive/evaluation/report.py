@@ -44,6 +44,7 @@ SUBSET_TITLES = {
 #: The columns of Table II after the model's parts: (subset, metric, header).
 METRIC_COLUMNS = [
     ("S", "A_delta_deg2", "S A_δ ↓"), ("S", "A_v_kmh2", "S A_v ↓"), ("S", "H_percent", "S H ↑"),
+    ("S", "H_forecast_percent", "S H forecast ↑"),
     ("A", "A_delta_deg2", "A A_δ ↓"), ("A", "A_v_kmh2", "A A_v ↓"),
     ("B", "A_delta_deg2", "B A_δ ↓"), ("B", "A_v_kmh2", "B A_v ↓"),
     ("C", "A_delta_deg2", "C A_δ ↓"), ("C", "A_v_kmh2", "C A_v ↓"),
@@ -360,7 +361,10 @@ def _markdown(table: pd.DataFrame, counts: dict[str, int], title: str) -> str:
     count_text = ", ".join(f"{SUBSET_TITLES.get(k, k)} {v}" for k, v in counts.items())
     return (
         f"# {title}\n\nA_δ: MSE of the steering-wheel angle at t+1 s (deg²); A_v: MSE of the "
-        "speed at t+1 s ((km/h)²); H: human-likeness (%); the last columns: share of speed "
+        "speed at t+1 s ((km/h)²); H: human-likeness (%), the paper's reading: the human's "
+        "2 s window (t+1..t+3 s) and the model's t+1 s predictions made at t, t+1, t+2 s "
+        "in the same of 50 k-means clusters; H forecast: the model's t+1..t+3 s forecast "
+        "made at t alone in the human window's cluster; the last columns: share of speed "
         "predictions within 1 m/s of the human within 80 m of a crosswalk, traffic light, "
         f"yield sign. Test samples: {count_text}.\n\n"
         + shown.to_markdown(index=False, disable_numparse=True)

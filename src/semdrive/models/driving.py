@@ -170,7 +170,8 @@ class DrivingModel(nn.Module):
         drivelet = F.smooth_l1_loss(prediction.drivelet, target, beta=beta)
         command = F.smooth_l1_loss(prediction.command, batch["command"], beta=beta)
         return {
-            "loss": next_action + self.drivelet_loss_weight * drivelet
+            "loss": next_action
+            + self.drivelet_loss_weight * drivelet
             + self.command_loss_weight * command,
             "next_action_loss": next_action,
             "drivelet_loss": drivelet,
