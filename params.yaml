@@ -9,9 +9,10 @@ world_input: conf/world
 experiments: [camera, render, maps_only, semantic, segmask, attention, humanlike, full,
   xu2017, hecker2018]
 # Seeds every experiment trains (and is evaluated) with; Table II reports the mean and the std
-# across them, and the claims' verdicts weigh differences against it. `dvc exp run -S
-# 'seeds=[0]'` for one seed (a third of the training time, no spread).
-seeds: [0, 1, 2]
+# across them, and the claims' verdicts weigh differences against it (Welch's t-test: about
+# 5 seeds per arm detect a 3-point gap in H). `dvc exp run -S 'seeds=[0]'` for one seed (a
+# fifth of the training time, no spread).
+seeds: [0, 1, 2, 3, 4]
 # The seed whose model of each experiment drives the test chapters closed loop
 # (`semdrive drive`, conf/drive.yaml); the reference drivers (human, sumo) drive them too.
 drive_seed: 0

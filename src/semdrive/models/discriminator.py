@@ -20,8 +20,10 @@ from semdrive.models.layers import MLP
 class DriveletDiscriminator(nn.Module):
     """Drivelet (B, horizon, 2), normalised -> (B,) logit of "driven by a human".
 
-    FC 10-10-10 with leaky ReLU (the usual GAN choice: no dead units starve the generator
-    of gradient) and a linear logit; the loss applies the sigmoid (``BCEWithLogits``).
+    FC layers with leaky ReLU (the usual GAN choice: no dead units starve the generator of
+    gradient) and a linear logit; the loss applies the sigmoid (``BCEWithLogits``). The
+    default is the paper's 10-10-10; conf/model/discriminator/fc.yaml says why the
+    embedded world's runs use a wider one.
     """
 
     def __init__(self, hidden: Sequence[int] = (10, 10, 10), horizon: int = HORIZON) -> None:
