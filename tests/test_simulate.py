@@ -19,8 +19,9 @@ from semdrive.world.probes import ProbeRun, free_flow_table, probe_run
 def test_tiny_world_writes_drive360_recordings(tiny_world: Path) -> None:
     table, report = read_recordings(tiny_world / "recordings", image_check="decode")
     assert report.malformed_rows == report.missing_images == report.corrupt_images == 0
-    assert sorted(table.route.unique()) == ["countryside_00", "helsinki_00"]
-    assert len(table) == 800 and table.chapter.nunique() == 2
+    recorded = table[~table.route.str.endswith("_recovery")]
+    assert sorted(recorded.route.unique()) == ["countryside_00", "helsinki_00"]
+    assert len(recorded) == 800 and recorded.chapter.nunique() == 2
     assert np.allclose(np.diff(table[table.route == "helsinki_00"].time), 0.1)
     labels = cv2.imread(str(tiny_world / "recordings" / table.cameraFrontLabel.iloc[0]), -1)
     assert labels.shape == (90, 160) and set(np.unique(labels)) <= set(range(19))
@@ -29,6 +30,32 @@ def test_tiny_world_writes_drive360_recordings(tiny_world: Path) -> None:
     assert len(set(info["chapters"].values())) == 2  # a driver profile per chapter
     for free_flow in (tiny_world / "maps").glob("*.freeflow.csv"):
         assert free_flow.read_text().count("\n") > 5
+
+
+def test_recovery_streams_redrive_only_training_chapters_near_the_path(tiny_world: Path) -> None:
+    """tiny.yaml re-drives every training chapter: chapter 0 of both routes (chapter 1 of each
+    is held out); the stream keeps the recorded times, traffic light states and speeds, and
+    its poses stay within about 2 m of the human's path."""
+    table, _ = read_recordings(
+        tiny_world / "recordings", image_check="decode", with_ground_truth=True
+    )
+    for route in ("helsinki_00", "countryside_00"):
+        human = table[(table.route == route) & (table.chapter == 0)].reset_index(drop=True)
+        stream = table[table.route == f"{route}_recovery"].reset_index(drop=True)
+        assert stream.chapter.unique().tolist() == [0]  # never the held-out chapter 1
+        assert len(stream) == len(human) and (stream.time == human.time).all()
+        assert (stream.traffic_light_state.fillna("") == human.traffic_light_state.fillna("")).all()
+        assert np.abs(stream.canSpeed - human.canSpeed).max() < 2.0  # the same pace
+        north = np.radians(stream.true_latitude - human.true_latitude) * 6_371_000.0
+        east = np.radians(stream.true_longitude - human.true_longitude) * 6_371_000.0
+        apart = np.hypot(north, east * np.cos(np.radians(human.true_latitude)))
+        assert apart.max() < 2.5 and apart.max() > 0.2  # off the path, and back
+        info = route_info(tiny_world / "recordings" / f"{route}_recovery")
+        assert info["recovery_of"] == route
+    summary = json.loads((tiny_world / "simulate_summary.json").read_text())
+    assert summary["recovery_frames"] == 400 and summary["frames"] == 800
+    figures = {r["route"]: r["recovery"] for r in summary["routes"]}
+    assert 0.2 < figures["helsinki_00"]["offset_m_max"] < 2.5
 
 
 def test_tiny_world_is_plausible(tiny_world: Path) -> None:

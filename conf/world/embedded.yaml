@@ -66,6 +66,21 @@ human_driving:
     high_speed_mps: 25.0
     high_speed_factor: 0.65      # 65 % of the low-speed budget from 90 km/h on
 
+# Recovery streams (semdrive.world.recovery, DART): chapters of the training routes driven
+# again at the human's pace with steering noise, each frame labelled with the human's command
+# plus a pure-pursuit correction back to the path, rendered with the recorded traffic and
+# written as training routes `<route>_recovery`. Held-out chapters are never re-driven.
+# null: no recovery streams (`world.recovery=null`).
+recovery:
+  chapters_every: 2            # every 2nd training chapter of each route
+  wheel_noise_deg: 45.0        # steering-wheel noise (Ornstein-Uhlenbeck, std) ...
+  noise_time_constant_s: 1.0   # ... and its correlation time
+  max_offset_m: 1.6            # the noise pauses beyond this offset from the path ...
+  max_heading_error_deg: 4.0   # ... or this heading error (offsets reach about 1.8 m)
+  lookahead_s: 1.5             # the correction's pure-pursuit look-ahead, s of driving,
+  lookahead_min_m: 8.0         # within these bounds
+  lookahead_max_m: 25.0
+
 sensors:
   rate_hz: 10
   camera:

@@ -14,6 +14,8 @@ routes:
   - {name: countryside_00, map: countryside, duration_s: 40, chapter_s: 20}
 traffic:
   warmup_s: 20
+recovery:
+  chapters_every: 1            # every training chapter: the pipeline test sees a stream
 
 pipeline:
   history: 2

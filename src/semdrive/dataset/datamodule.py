@@ -33,6 +33,7 @@ from torch.utils.data import Dataset
 from semdrive.contracts import ShardStats
 from semdrive.dataset.index import SampleIndex, decode_image
 from semdrive.perception.cache import PerceptionCache
+from semdrive.recording.schema import is_recovery_route
 
 log = logging.getLogger(__name__)
 
@@ -160,6 +161,12 @@ class FrameStep:
         return int(str(sample["__key__"]).rsplit("-", 1)[1]) % self.n == 0
 
 
+def recorded_route(sample: Mapping[str, Any]) -> bool:
+    """Whether a shard sample (key ``route-chapter-frame``) comes from a recorded route, not
+    from a recovery stream (semdrive.world.recovery)."""
+    return not is_recovery_route(str(sample["__key__"]).rsplit("-", 2)[0])
+
+
 def collate(samples: list[dict[str, Any]]) -> dict[str, Any]:
     tensors = [k for k in samples[0] if k != "meta" and not k.startswith("__")]
     batch = {k: torch.stack([s[k] for s in samples]) for k in tensors}
@@ -187,11 +194,20 @@ class IndexedSamples(Dataset):
     shard's: the same keys, except that a render holds step t only (K axis of length 1,
     the step the visual map reads)."""
 
-    def __init__(self, index: SampleIndex, decoder: SampleDecoder, every_n_frames: int) -> None:
+    def __init__(
+        self,
+        index: SampleIndex,
+        decoder: SampleDecoder,
+        every_n_frames: int,
+        recovery_routes: bool = True,
+    ) -> None:
         self.index = index
         self.decoder = decoder
         frames = np.array([m["frame"] for m in index.meta], dtype=np.int64)
-        rows = np.flatnonzero(frames % every_n_frames == 0)
+        keep = frames % every_n_frames == 0
+        if not recovery_routes:
+            keep &= ~np.array([is_recovery_route(m["route"]) for m in index.meta], dtype=bool)
+        rows = np.flatnonzero(keep)
         if decoder.cached:  # a frame the cache lacks (unreadable image): skip, counted
             cached = [decoder.cache.has(index.meta[r], decoder.history_frames(index.meta[r]))
                       for r in rows]  # fmt: skip
@@ -247,8 +263,10 @@ class ShardDataModule(L.LightningDataModule):
         perception_dir: str | Path | None = None,
         cached: tuple[str, ...] = (),
         samples_dir: str | Path | None = None,
+        recovery_routes: bool = True,
     ) -> None:
         super().__init__()
+        self.recovery_routes = recovery_routes
         self.samples_dir = Path(samples_dir) if samples_dir is not None else None
         self.shards_dir = Path(shards_dir)
         self.batch_size = batch_size
@@ -336,6 +354,8 @@ class ShardDataModule(L.LightningDataModule):
             ]
             if every_n_frames > 1:
                 stages.append(wds.select(FrameStep(every_n_frames)))
+            if not self.recovery_routes:
+                stages.append(wds.select(recorded_route))
             stages.append(wds.shuffle(self.shuffle_buffer, seed=seed))
         else:  # every sample exactly once: shards split across ranks, then workers
             stages = [
@@ -370,7 +390,10 @@ class ShardDataModule(L.LightningDataModule):
     def _index_loader(
         self, split: str, train: bool, epoch: int, every_n_frames: int
     ) -> torch.utils.data.DataLoader:
-        dataset = IndexedSamples(SampleIndex(self.samples_dir, split), self.decoder, every_n_frames)
+        dataset = IndexedSamples(
+            SampleIndex(self.samples_dir, split), self.decoder, every_n_frames,
+            recovery_routes=self.recovery_routes or not train,
+        )  # fmt: skip
         if not len(dataset):
             raise ValueError(f"no {split} samples in the sample index {self.samples_dir}")
         sampler = None

@@ -52,7 +52,7 @@ from torchvision.models.segmentation import (
 from semdrive.contracts import CITYSCAPES_CLASSES, NUM_CLASSES, VOID
 from semdrive.io import atomic_path
 from semdrive.recording.reader import list_routes, read_recordings, route_info
-from semdrive.recording.schema import CAMERA_FRONT, CAMERA_FRONT_LABEL
+from semdrive.recording.schema import CAMERA_FRONT, CAMERA_FRONT_LABEL, is_recovery_route
 
 log = logging.getLogger(__name__)
 
@@ -328,20 +328,22 @@ def split_routes(
 ) -> RouteSplit:
     """Held-out routes: the given lists, or the rule "last routes of each map source".
 
-    The rule sorts each map source's routes by name and holds out the last for test and, where
-    a source has three or more, the one before for validation, so both splits see every kind of
-    scenery the world has. If no source has two routes, the last route overall is the test
-    route. An explicit list replaces the rule's choice for that split only.
+    The rule sorts each map source's recorded routes (never a recovery stream) by name and
+    holds out the last for test and, where a source has three or more, the one before for
+    validation, so both splits see every kind of scenery the world has. If no source has two
+    routes, the last route overall is the test route. An explicit list replaces the rule's
+    choice for that split only.
     """
     routes = sorted(routes)
     maps = route_maps or {r: _ROUTE_NUMBER.sub("", r) for r in routes}
     groups: dict[str, list[str]] = {}
-    for route in routes:
+    recorded = [r for r in routes if not is_recovery_route(r)]  # a recovery stream only trains
+    for route in recorded:
         groups.setdefault(maps.get(route, route), []).append(route)
     rule_val = [g[-2] for g in groups.values() if len(g) >= 3]
     rule_test = [g[-1] for g in groups.values() if len(g) >= 2]
-    if not rule_test and len(routes) >= 2:
-        rule_test = [routes[-1]]
+    if not rule_test and len(recorded) >= 2:
+        rule_test = [recorded[-1]]
     val = list(val_routes) if val_routes is not None else rule_val
     test = list(test_routes) if test_routes is not None else rule_test
     unknown = sorted(set(val + test) - set(routes))

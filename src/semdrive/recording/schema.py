@@ -76,3 +76,16 @@ RECORDING_FILE = "recording.csv"
 GROUND_TRUTH_FILE = "ground_truth.csv"
 ROUTE_INFO_FILE = "route.json"
 ANNOTATED_FILE = "annotated.csv"  # the features stage's table per route
+
+#: A recovery stream's route name is its training route's plus this suffix
+#: (semdrive.world.recovery): the route's chapters driven again off the lane centre and back,
+#: labelled with the correcting command. Such a route only ever trains.
+RECOVERY_SUFFIX = "_recovery"
+
+
+def recovery_route_name(route: str) -> str:
+    return f"{route}{RECOVERY_SUFFIX}"
+
+
+def is_recovery_route(route: str) -> bool:
+    return str(route).endswith(RECOVERY_SUFFIX)

@@ -50,6 +50,15 @@ def steering_wheel_angle_deg(
     lead = round(cfg.lag_s * rate_hz)
     if lead > 0 and len(wheel_deg) > lead:
         wheel_deg = np.concatenate([wheel_deg[lead:], np.repeat(wheel_deg[-1], lead)])
+    return steering_reading_deg(wheel_deg, cfg, rng)
+
+
+def steering_reading_deg(
+    wheel_deg: np.ndarray, cfg: CanConfig, rng: np.random.Generator
+) -> np.ndarray:
+    """What the CAN bus reads of the steering-wheel angles the driver holds: the angle with
+    the sensor's noise."""
+    wheel_deg = np.asarray(wheel_deg, dtype=float)
     return wheel_deg + rng.normal(0.0, cfg.steering_noise_deg, size=wheel_deg.shape)
 
 

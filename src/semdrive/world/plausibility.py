@@ -31,6 +31,7 @@ import pandas as pd
 
 from semdrive.layout import DataLayout
 from semdrive.recording.reader import read_recordings
+from semdrive.recording.schema import is_recovery_route
 
 PERCENTILES = (1, 5, 25, 50, 75, 95, 99)
 
@@ -218,6 +219,7 @@ def plausibility_report(
     summary = json.loads((out_dir / "simulate_summary.json").read_text())
     recordings = DataLayout(out_dir).recordings
     table, read = read_recordings(recordings, with_ground_truth=True)
+    table = table[~table["route"].map(is_recovery_route)]  # the human's driving only
     speed_by_limit = {}
     for limit, rows in table.groupby("speed_limit_kmh"):
         moving = rows["canSpeed"][rows["canSpeed"] > 1.0]

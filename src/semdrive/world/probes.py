@@ -60,6 +60,12 @@ def read_edge_data(path: Path) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=columns)
 
 
+def held_out(splits: Mapping[str, Sequence[str]] | None) -> set[str]:
+    """The held-out entries of ``pipeline.splits`` (split -> routes ``"name"`` or chapters
+    ``"name:chapter"``), of every split."""
+    return {str(entry) for names in (splits or {}).values() for entry in names or ()}
+
+
 def probe_run(
     edge_data: Path,
     route: str,
@@ -72,7 +78,7 @@ def probe_run(
     (``splits``: split -> routes ``"name"`` or chapters ``"name:chapter"``), else the run with
     its held-out chapters' windows excluded (chapter k of the recording covers SUMO time
     ``recording_start_s + [k, k + 1) * chapter_s``)."""
-    held = {str(entry) for names in (splits or {}).values() for entry in names or ()}
+    held = held_out(splits)
     if route in held:
         return None
     windows = tuple(

@@ -3,9 +3,10 @@
 Writes, under ``out_dir``:
 ``maps/`` (the OSM files a user-side map matcher reads), ``world/`` (SUMO nets
 and camera scenes, a build cache), ``recordings/<route>/`` (camera JPEGs,
-label PNGs, ``recording.csv``, ``ground_truth.csv``, ``route.json``) and
-``simulate_summary.json``. Each route runs in its own process (libsumo allows
-one simulation per process) and appears only when it is complete.
+label PNGs, ``recording.csv``, ``ground_truth.csv``, ``route.json``; with
+``world.recovery``, also ``recordings/<route>_recovery/`` of the training routes:
+semdrive.world.recovery) and ``simulate_summary.json``. Each route runs in its own
+process (libsumo allows one simulation per process) and appears only when it is complete.
 """
 
 from __future__ import annotations
@@ -27,9 +28,15 @@ import pandas as pd
 from semdrive.io import atomic_path, write_csv, write_json
 from semdrive.layout import DataLayout
 from semdrive.maps.roadmap import RoadMap
+from semdrive.recording.schema import recovery_route_name
 from semdrive.recording.writer import RouteWriter
 from semdrive.sensors.camera import CameraRenderer, sample_photometric
-from semdrive.sensors.can import CanConfig, can_speed_kmh, steering_wheel_angle_deg
+from semdrive.sensors.can import (
+    CanConfig,
+    can_speed_kmh,
+    steering_reading_deg,
+    steering_wheel_angle_deg,
+)
 from semdrive.sensors.gps import GpsConfig, simulate_gps
 from semdrive.sensors.scene import StaticScene
 from semdrive.world.ego_speed import HumanDriving
@@ -44,6 +51,7 @@ from semdrive.world.network import net_to_lonlat
 from semdrive.world.osm_sources import MapSource, prepare_map
 from semdrive.world.path import SmoothPath, smooth_path
 from semdrive.world.probes import free_flow_table, probe_run
+from semdrive.world.recovery import RecoveryDrive, RecoverySettings, drive_chapter
 from semdrive.world.state import WorldFrame
 from semdrive.world.traffic import count_red_light_crossings, edge_data_path, simulate_route
 from semdrive.world.traffic_settings import TrafficSettings
@@ -95,12 +103,19 @@ class RouteRandomness:
     render: np.random.Generator  # per-frame camera noise
     lighting: np.random.Generator  # per-chapter photometric settings
     sumo_seed: int
+    recovery: np.random.Generator  # the recovery stream's steering noise, then its sensors
+    recovery_render: np.random.Generator  # the recovery stream's camera noise
 
     @classmethod
     def for_route(cls, world_seed: int, index: int) -> RouteRandomness:
         seed_seq = np.random.SeedSequence([world_seed, index])
-        sensor, render, lighting = (np.random.default_rng(s) for s in seed_seq.spawn(3))
-        return cls(sensor, render, lighting, int(seed_seq.generate_state(1)[0] % 2**31))
+        # spawned children depend on their index only: the first three are the streams a
+        # route had before recovery streams existed, so its recording stays the same
+        sensor, render, lighting, recovery, recovery_render = (
+            np.random.default_rng(s) for s in seed_seq.spawn(5)
+        )
+        sumo_seed = int(seed_seq.generate_state(1)[0] % 2**31)
+        return cls(sensor, render, lighting, sumo_seed, recovery, recovery_render)
 
 
 def chapter_lighting(
@@ -155,11 +170,17 @@ def _add_sensor_columns(
     sensors: dict[str, Any],
     osm_path: Path,
     rng: np.random.Generator,
+    steering_wheel_deg: np.ndarray | None = None,
 ) -> None:
     """Add CAN, GPS and ground-truth columns to the route's table, in the recording's
-    column order (``rng`` draws CAN steering, CAN speed, then GPS)."""
+    column order (``rng`` draws CAN steering, CAN speed, then GPS). The CAN steering reads
+    the wheel angles the path's curvature needs, or ``steering_wheel_deg`` where given (a
+    recovery stream's labelled commands)."""
     can_cfg = CanConfig(**sensors["can"])
-    steering = steering_wheel_angle_deg(path.curvature_1pm, can_cfg, sensors["rate_hz"], rng)
+    if steering_wheel_deg is None:
+        steering = steering_wheel_angle_deg(path.curvature_1pm, can_cfg, sensors["rate_hz"], rng)
+    else:
+        steering = steering_reading_deg(steering_wheel_deg, can_cfg, rng)
     speed_kmh = can_speed_kmh(table.speed_mps.to_numpy(), can_cfg, rng)
     gps = simulate_gps(
         table.time.to_numpy(),
@@ -233,11 +254,11 @@ def _render_frames(
 
 
 def _route_info(
-    job: RouteJob, table: pd.DataFrame, chapters: list[Any], sumo_seed: int
+    job: RouteJob, name: str, table: pd.DataFrame, chapters: list[Any], sumo_seed: int
 ) -> dict[str, Any]:
     """The route's description (``route.json``)."""
     return {
-        "route": job.route["name"],
+        "route": name,
         "map": job.route["map"],
         "map_file": f"../{job.maps_root.name}/{job.map_source.osm_path.name}",
         "duration_s": float(table.time.iloc[-1] - table.time.iloc[0] + 0.1),
@@ -253,25 +274,71 @@ def _route_info(
 
 def _render_and_write(
     job: RouteJob,
+    name: str,
     frames: list[WorldFrame],
     table: pd.DataFrame,
     path: SmoothPath,
-    rngs: RouteRandomness,
+    lighting: dict[int, dict[str, float]],
+    render_rng: np.random.Generator,
+    sumo_seed: int,
+    **info: Any,
 ) -> float:
-    """Render the route's camera, write its recording folder; return the rendering seconds."""
+    """Render a route's camera along ``path``, write its recording folder ``name`` (``info``:
+    extra ``route.json`` entries); return the rendering seconds."""
     camera_cfg = job.world["sensors"]["camera"]
     renderer = _load_renderer(job.scene_path, camera_cfg)
     chapters = sorted(table.chapter.unique())
-    lighting = chapter_lighting(rngs.lighting, chapters, camera_cfg)
     jpeg_quality = int(camera_cfg["jpeg_quality"])
-    with RouteWriter(job.recordings_root, job.route["name"], jpeg_quality=jpeg_quality) as writer:
+    with RouteWriter(job.recordings_root, name, jpeg_quality=jpeg_quality) as writer:
         cameras, labels, render_s = _render_frames(
-            writer, renderer, frames, table, path, lighting, rngs.render
+            writer, renderer, frames, table, path, lighting, render_rng
         )
         table["cameraFront"] = cameras
         table["cameraFrontLabel"] = labels
-        writer.write_tables(table, table, _route_info(job, table, chapters, rngs.sumo_seed))
+        writer.write_tables(
+            table, table, {**_route_info(job, name, table, chapters, sumo_seed), **info}
+        )
     return render_s
+
+
+def _recovery_stream(
+    job: RouteJob,
+    frames: list[WorldFrame],
+    table: pd.DataFrame,
+    path: SmoothPath,
+    lighting: dict[int, dict[str, float]],
+    rngs: RouteRandomness,
+    settings: RecoverySettings,
+    chapters: list[int],
+) -> dict[str, Any]:
+    """Re-drive ``chapters`` of the route with steering noise (semdrive.world.recovery) and
+    write them as the route ``<route>_recovery``, with the recorded traffic; its figures."""
+    sensors = job.world["sensors"]
+    can, rate_hz = CanConfig(**sensors["can"]), float(sensors["rate_hz"])
+    parts, drives = [], []
+    for chapter in chapters:
+        rows = np.flatnonzero(table.chapter.to_numpy() == chapter)
+        speed = table.speed_mps.to_numpy()
+        drives.append(drive_chapter(path, rows, speed, rate_hz, settings, can, rngs.recovery))
+        parts.append(rows)
+    rows = np.concatenate(parts)
+    drive = RecoveryDrive.concatenate(drives)
+    driven = drive.as_path(path.distance_m[rows])
+    stream = _frames_to_table([frames[i] for i in rows])
+    stream["x"], stream["y"] = driven.x, driven.y
+    lon, lat = net_to_lonlat(job.map_source.net_path)(driven.x, driven.y)
+    stream["true_latitude"], stream["true_longitude"] = lat, lon
+    stream["true_osm_way_id"] = table["true_osm_way_id"].to_numpy()[rows]
+    _add_sensor_columns(
+        stream, driven, sensors, job.map_source.osm_path, rngs.recovery, drive.command_wheel_deg
+    )
+    name = recovery_route_name(job.route["name"])
+    render_s = _render_and_write(
+        job, name, [frames[i] for i in rows], stream, driven,
+        lighting, rngs.recovery_render, rngs.sumo_seed, recovery_of=job.route["name"],
+    )  # fmt: skip
+    return {"route": name, "chapters": chapters, "frames": len(stream), "render_s": render_s,
+            **drive.figures()}  # fmt: skip
 
 
 def simulate_one_route(job: RouteJob) -> dict[str, Any]:
@@ -289,7 +356,16 @@ def simulate_one_route(job: RouteJob) -> dict[str, Any]:
     table = _frames_to_table(frames)
     path = _drive_path(job, table)
     _add_sensor_columns(table, path, world["sensors"], job.map_source.osm_path, rngs.sensor)
-    render_s = _render_and_write(job, frames, table, path, rngs)
+    chapters = sorted(int(c) for c in table.chapter.unique())
+    lighting = chapter_lighting(rngs.lighting, chapters, world["sensors"]["camera"])
+    render_s = _render_and_write(
+        job, route["name"], frames, table, path, lighting, rngs.render, rngs.sumo_seed
+    )
+    recovery, settings = None, RecoverySettings.from_config(world.get("recovery"))
+    splits = (world.get("pipeline") or {}).get("splits")
+    redriven = settings.chapters(route["name"], chapters, splits) if settings else []
+    if redriven:
+        recovery = _recovery_stream(job, frames, table, path, lighting, rngs, settings, redriven)
     finished = time.perf_counter()
     return {
         "route": route["name"],
@@ -300,6 +376,7 @@ def simulate_one_route(job: RouteJob) -> dict[str, Any]:
         "simulation_s": simulated - started,
         "render_s": render_s,
         "total_s": finished - started,
+        "recovery": recovery,
     }
 
 
@@ -378,6 +455,7 @@ def simulate_world(world: dict[str, Any], out_dir: Path | str, workers: int = 2)
         "hours": sum(r["hours"] for r in results),
         "frames": sum(r["frames"] for r in results),
         "red_light_crossings": sum(r["red_light_crossings"] for r in results),
+        "recovery_frames": sum(r["recovery"]["frames"] for r in results if r["recovery"]),
         "prepare_maps_s": prepared - started,
         "wall_s": finished - started,
         "workers": workers,
