@@ -7,7 +7,8 @@ defaults:
 
 training_size: ${world.name}      # the training size whose runs are reported
 experiments: [xu2017, hecker2018, camera, render, maps_only, semantic, segmask, attention,
-  humanlike, full, gbm_semantic, gbm_semantic_t, gbm_semantic_can]   # table rows, in order;
+  humanlike, full, attention_no_recovery, gbm_semantic, gbm_semantic_t,
+  gbm_semantic_can]   # table rows, in order;
   # runs are left out (gbm_*: `semdrive baseline`, the non-neural rows)
 evaluation_dir: ${paths.data_dir}/evaluation
 clusters: ${evaluation_dir}/drivelet_clusters.json   # also gives the constant baseline's mean
@@ -16,4 +17,5 @@ runs_dir: ${paths.data_dir}/runs   # the runs' wall times (the budget table), wh
 out_dir: reports/${world.name}
 chapter: longest             # "route:chapter" of the test split to plot, or "longest"
 chapter_models: [camera, semantic, attention]   # the paper's models 1, 4, 6
-attention_models: [attention, full]
+attention_models: [attention, full]   # the attention-weight probe
+mask_models: [segmask, attention, full]   # the counterfactual probe (a class's mask zeroed)

@@ -19,7 +19,7 @@ from semdrive.evaluation.metrics import (
     per_step_windows,
     tolerance_bands,
 )
-from semdrive.evaluation.report import EvaluatedRun
+from semdrive.evaluation.report import EvaluatedRun, counterfactual_speed, traffic_light_attention
 
 MEAN, STD = np.array([0.0, 30.0]), np.array([60.0, 25.0])
 
@@ -262,3 +262,39 @@ def test_the_gan_discriminator_section_reads_each_epochs_held_out_accuracy() -> 
     assert [(r["seed"], r["val accuracy per epoch"], r["within 0.55-0.85"]) for r in rows] == [
         ("0", "0.60 0.70 0.80", "yes"), ("1", "0.50 0.90", "no")
     ]  # fmt: skip
+
+
+def test_attention_probes_read_magnitudes_and_counterfactual_speed_changes(tmp_path) -> None:
+    """A model that attends to lights with a negative weight near them and slows only near
+    them without the light's mask: the magnitude probe and the counterfactual both see it;
+    a model whose speed does not depend on the mask changes nothing."""
+    rng = np.random.default_rng(0)
+    n = 200
+    distance = np.where(np.arange(n) < 80, 20.0, np.nan)  # 80 samples within 30 m of a light
+    for seed in range(2):
+        table = pd.DataFrame({
+            "distance_to_traffic_light_m": distance,
+            "distance_to_crosswalk_m": np.full(n, np.nan),
+            "pred_speed_kmh_1s": np.full(n, 30.0),
+            "attention_traffic_light": np.where(np.isfinite(distance), -0.8, 0.1)
+            + rng.normal(0, 0.01, n),
+        })  # fmt: skip
+        table["pred_speed_kmh_1s_without_traffic_light"] = np.where(
+            np.isfinite(distance), 40.0, 30.5
+        )
+        table["pred_speed_kmh_1s_without_person"] = table["pred_speed_kmh_1s"]
+        folder = tmp_path / "attention" / f"seed{seed}"
+        folder.mkdir(parents=True)
+        table.to_parquet(folder / "predictions.parquet")
+    light = traffic_light_attention(tmp_path, "attention")
+    assert light["near"] == pytest.approx(0.8, abs=0.01) and light["away"] == pytest.approx(
+        0.1, abs=0.01
+    )
+    assert light["near_signed"] == pytest.approx(-0.8, abs=0.01)
+    assert light["larger_near_in_seeds"] == 2 and light["near_samples"] == 80
+    rows = {r["probe"]: r for r in counterfactual_speed(tmp_path, "attention")}
+    assert rows["traffic_light"]["near"] == pytest.approx(10.0)
+    assert rows["traffic_light"]["away"] == pytest.approx(0.5)
+    assert rows["person"]["near"] != rows["person"]["near"]  # no crosswalk near: NaN
+    assert rows["person"]["away"] == 0.0
+    assert counterfactual_speed(tmp_path, "segmask") == []  # no predictions: no row

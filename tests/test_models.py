@@ -59,8 +59,10 @@ PAPER_EXPERIMENTS = {
     "humanlike": "7",
     "full": "8",
 }
-EXPERIMENTS = {**PAPER_EXPERIMENTS, "semantic_only": "-"}  # + the ablation's model
-ATTENDING = {"attention", "full"}
+# + the ablation's model and attention without the recovery streams
+EXPERIMENTS = {**PAPER_EXPERIMENTS, "semantic_only": "-",
+               "attention_no_recovery": "6 (no recovery streams)"}  # fmt: skip
+ATTENDING = {"attention", "full", "attention_no_recovery"}
 HUMAN_LIKE = {"humanlike", "full"}
 B, K, FEATURES = 2, 2, feature_dim()  # tiny size: 64x36 camera, 48x48 renders (conf/size/tiny.yaml)
 
@@ -145,6 +147,21 @@ def test_every_experiment_predicts_drivelets(name: str, no_downloads: None) -> N
     losses = module.net.compute_loss(batch, prediction)
     assert set(losses) == {"loss", "next_action_loss", "drivelet_loss", "command_loss"}
     assert losses["loss"].ndim == 0 and losses["loss"] > 0
+
+
+def test_mask_models_predict_the_speed_with_a_class_masked_out() -> None:
+    """The counterfactual probe: the t+1 s speed with the traffic-light (person) mask zeroed,
+    for the models that read masks; the mask matters, so the speed moves."""
+    module = build("segmask").eval()
+    batch = tiny_batch()
+    with torch.no_grad():
+        out = module.predict_step(batch, 0)
+        assert set(out["speed_without"]) == {"traffic_light", "person"}
+        speed = out["drivelet"][:, 0, 1]
+        for name, without in out["speed_without"].items():
+            assert without.shape == (B,), name
+            assert not torch.allclose(without, speed), name
+        assert build("camera").predict_step(batch, 0)["speed_without"] is None
 
 
 def test_the_command_term_trains_the_command_at_t() -> None:

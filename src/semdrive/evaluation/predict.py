@@ -2,9 +2,10 @@
 
 One row per sample: where it is (route, chapter, frame, time), the subsets it belongs to
 (``in_S``, ``in_A`` ...), the distances to the next map features, the human's and the
-model's (steering, speed) at t+1, t+2, t+3 s, and, for models with the map attention, the
-attention weight of every segmentation class at step t. The metrics, the report's figures
-and a user's own analysis all read this table.
+model's (steering, speed) at t+1, t+2, t+3 s, for models with the map attention the
+attention weight of every segmentation class at step t, and for models with masks the t+1 s
+speed predicted with a class's mask zeroed (``pred_speed_kmh_1s_without_<class>``). The
+metrics, the report's figures and a user's own analysis all read this table.
 """
 
 from __future__ import annotations
@@ -66,6 +67,8 @@ def prediction_table(
             weights = np.asarray(out["attention"])  # step t
             for c, name in enumerate(CITYSCAPES_CLASSES[: weights.shape[1]]):
                 columns[f"attention_{name.replace(' ', '_')}"] = weights[:, c]
+        for name, speed in (out.get("speed_without") or {}).items():  # counterfactual probe
+            columns[f"pred_speed_kmh_1s_without_{name}"] = np.asarray(speed)
         parts.append(pd.DataFrame(columns))
     return sorted_table(parts)
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -484,47 +484,120 @@ def attention_figure(table: pd.DataFrame, name: str, path: Path, top: int = 6) -
     return name
 
 
-def traffic_light_attention(
-    evaluation_dir: Path, name: str, near_m: float = 30.0, away_m: float = 80.0
-) -> dict[str, Any] | None:
-    """Mean attention weight of the traffic-light class within ``near_m`` of a light and
-    away from lights (none within ``away_m``), per seed's test predictions of ``name``."""
+def _seed_predictions(evaluation_dir: Path, name: str) -> list[pd.DataFrame]:
+    """Every seed's test predictions of ``name`` (or its one unseeded table)."""
     folder = evaluation_dir / name
     paths = sorted(folder.glob("seed*/predictions.parquet")) or sorted(
         folder.glob("predictions.parquet")
     )
-    per_seed = []
-    for path in paths:
-        table = pd.read_parquet(path)
-        if "attention_traffic_light" not in table:
-            return None
-        distance = table["distance_to_traffic_light_m"]
-        near = table.loc[distance < near_m, "attention_traffic_light"]
-        away = table.loc[~(distance < away_m), "attention_traffic_light"]
-        per_seed.append((float(near.mean()), float(away.mean()), len(near), len(away)))
-    if not per_seed:
-        return None
-    near_mean, away_mean = np.array([p[0] for p in per_seed]), np.array([p[1] for p in per_seed])
+    return [pd.read_parquet(path) for path in paths]
+
+
+def _near_and_away(
+    tables: Sequence[pd.DataFrame],
+    value: Callable[[pd.DataFrame], pd.Series],
+    distance: str,
+    near_m: float,
+    away_m: float,
+) -> dict[str, Any]:
+    """Per seed, the mean of ``value`` within ``near_m`` of a feature (``distance`` column) and
+    away from it (none within ``away_m``); their means over the seeds and the number of seeds
+    in which it is larger near."""
+    near, away = [], []
+    for table in tables:
+        values, metres = value(table), table[distance]
+        near.append(float(values[metres < near_m].mean()))
+        away.append(float(values[~(metres < away_m)].mean()))
+    near_arr, away_arr = np.array(near), np.array(away)
+    first = tables[0][distance]
     return {
-        "model": name, "near_m": near_m, "away_m": away_m, "seeds": len(per_seed),
-        "near": float(near_mean.mean()), "away": float(away_mean.mean()),
-        "higher_near_in_seeds": int((near_mean > away_mean).sum()),
-        "near_samples": per_seed[0][2], "away_samples": per_seed[0][3],
+        "seeds": len(tables), "near": float(near_arr.mean()), "away": float(away_arr.mean()),
+        "larger_near_in_seeds": int((near_arr > away_arr).sum()),
+        "near_samples": int((first < near_m).sum()), "away_samples": int((~(first < away_m)).sum()),
     }  # fmt: skip
 
 
-def _traffic_light_markdown(rows: Sequence[dict[str, Any]]) -> str:
-    if not rows:
+def traffic_light_attention(
+    evaluation_dir: Path, name: str, near_m: float = 30.0, away_m: float = 80.0
+) -> dict[str, Any] | None:
+    """The attention weight of the traffic-light class within ``near_m`` of a light and away
+    from lights (none within ``away_m``), per seed's test predictions of ``name``: by
+    magnitude (the probe: the sign of a weight is arbitrary, the mask is scaled by it either
+    way) and signed."""
+    tables = _seed_predictions(evaluation_dir, name)
+    if not tables or any("attention_traffic_light" not in t for t in tables):
+        return None
+    column, distance = "attention_traffic_light", "distance_to_traffic_light_m"
+    magnitude = _near_and_away(tables, lambda t: t[column].abs(), distance, near_m, away_m)
+    signed = _near_and_away(tables, lambda t: t[column], distance, near_m, away_m)
+    return {"model": name, "near_m": near_m, "away_m": away_m, **magnitude,
+            "near_signed": signed["near"], "away_signed": signed["away"]}  # fmt: skip
+
+
+#: The counterfactual probes: (class whose mask is zeroed, the distance column it is judged by).
+COUNTERFACTUALS = (("traffic_light", "distance_to_traffic_light_m"),
+                   ("person", "distance_to_crosswalk_m"))  # fmt: skip
+
+
+def counterfactual_speed(
+    evaluation_dir: Path, name: str, near_m: float = 50.0, away_m: float = 80.0
+) -> list[dict[str, Any]]:
+    """How much ``name``'s t+1 s speed changes (|km/h|) when a class's mask is zeroed, within
+    ``near_m`` of the class's map feature (lights; crosswalks for people) and away from it:
+    a model that uses the class changes its speed near the feature and hardly away from it."""
+    tables = _seed_predictions(evaluation_dir, name)
+    rows = []
+    for probe, distance in COUNTERFACTUALS:
+        column = f"pred_speed_kmh_1s_without_{probe}"
+        if not tables or any(column not in t for t in tables):
+            continue
+        change = _near_and_away(
+            tables, lambda t, c=column: (t[c] - t["pred_speed_kmh_1s"]).abs(), distance,
+            near_m, away_m,
+        )  # fmt: skip
+        rows.append({"model": name, "probe": probe, "near_m": near_m, "away_m": away_m, **change})
+    return rows
+
+
+def _traffic_light_markdown(
+    rows: Sequence[dict[str, Any]], counterfactuals: Sequence[dict[str, Any]] = ()
+) -> str:
+    if not rows and not counterfactuals:
         return ""
-    lines = ["", "## Attention near traffic lights", "",
-             "Mean weight of the traffic-light class at step t, test split (mean over seeds):", "",
-             "| model | within 30 m of a light | away (none within 80 m) | seeds higher near |",
-             "|---|---|---|---|"]  # fmt: skip
-    for r in rows:
-        lines.append(
-            f"| {r['model']} | {r['near']:.3f} ({r['near_samples']} samples) | "
-            f"{r['away']:.3f} ({r['away_samples']}) | {r['higher_near_in_seeds']}/{r['seeds']} |"
-        )
+    lines = ["", "## Attention near traffic lights", ""]
+    if rows:
+        near_m, away_m = rows[0]["near_m"], rows[0]["away_m"]
+        lines += [
+            "Weight of the traffic-light class at step t, test split (means over the seeds): "
+            "its magnitude (the probe: the mask is scaled by the weight whatever its sign) and "
+            "its signed value.", "",
+            f"| model | magnitude within {near_m:g} m of a light | magnitude away (none "
+            f"within {away_m:g} m) | seeds larger near | signed near | signed away |",
+            "|---|---|---|---|---|---|",
+        ]  # fmt: skip
+        for r in rows:
+            lines.append(
+                f"| {r['model']} | {r['near']:.3f} ({r['near_samples']} samples) | "
+                f"{r['away']:.3f} ({r['away_samples']}) | "
+                f"{r['larger_near_in_seeds']}/{r['seeds']} | {r['near_signed']:.3f} | "
+                f"{r['away_signed']:.3f} |"
+            )
+    if counterfactuals:
+        near_m, away_m = counterfactuals[0]["near_m"], counterfactuals[0]["away_m"]
+        lines += [
+            "", "Counterfactual: the change of the predicted t+1 s speed (|km/h|, mean over the "
+            "samples, then the seeds) when one class's confidence mask is zeroed at every "
+            f"history step, within {near_m:g} m of the class's map feature (traffic lights; "
+            f"crosswalks for people) and away from it (none within {away_m:g} m). segmask reads "
+            "the same masks without the attention.", "",
+            "| model | zeroed mask | near | away | seeds larger near |", "|---|---|---|---|---|",
+        ]  # fmt: skip
+        for r in counterfactuals:
+            lines.append(
+                f"| {r['model']} | {r['probe'].replace('_', ' ')} | {r['near']:.3f} "
+                f"({r['near_samples']} samples) | {r['away']:.3f} ({r['away_samples']}) | "
+                f"{r['larger_near_in_seeds']}/{r['seeds']} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -619,13 +692,18 @@ def build_report(cfg: DictConfig) -> dict[str, Any]:
         for name in cfg.attention_models
         if (row := traffic_light_attention(Path(cfg.evaluation_dir), name)) is not None
     ]
-    markdown += _traffic_light_markdown(lights)
+    counterfactuals = [
+        row for name in cfg.mask_models
+        for row in counterfactual_speed(Path(cfg.evaluation_dir), name)
+    ]  # fmt: skip
+    markdown += _traffic_light_markdown(lights, counterfactuals)
     markdown += ablation_markdown(Path(cfg.ablation_file))
     markdown += _budget_markdown(budget_rows(runs, Path(cfg.runs_dir)))
     markdown += _discriminator_markdown(discriminator_rows(runs))
     with atomic_path(out_dir / "results.md") as tmp:
         tmp.write_text(markdown)
-    written = {"table": str(out_dir / "results.md"), "claims": verdicts, "lights": lights}
+    written = {"table": str(out_dir / "results.md"), "claims": verdicts, "lights": lights,
+               "counterfactuals": counterfactuals}  # fmt: skip
     # closed loop (`semdrive drive`): only where <data_dir>/drive exists
     closed_loop = write_closed_loop(Path(cfg.paths.data_dir) / "drive", out_dir, experiments, table)
     if closed_loop:

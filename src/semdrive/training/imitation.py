@@ -15,10 +15,14 @@ import torch
 from lightning.pytorch import LightningModule
 from torchmetrics import MeanSquaredError
 
-from semdrive.contracts import MODEL_RECORD_KEY
+from semdrive.contracts import CITYSCAPES_CLASSES, MODEL_RECORD_KEY
 from semdrive.models.batch import DrivingBatch
 from semdrive.models.driving import DrivingModel, DrivingPrediction
 from semdrive.training.schedule import WarmupCosine
+
+#: The classes whose mask the counterfactual probe zeroes: a light's state and the people at
+#: a crossing are what a model should slow down for (the report's attention section).
+PROBED_CLASSES = ("traffic light", "person")
 
 
 class ImitationModule(LightningModule):
@@ -96,7 +100,22 @@ class ImitationModule(LightningModule):
             "human": batch["target_raw"].cpu(),
             "drivelet": prediction.drivelet_real.cpu(),
             "attention": None if attention is None else attention[:, -1].cpu(),
+            "speed_without": self.speed_without_classes(batch),
         }
+
+    def speed_without_classes(self, batch: DrivingBatch) -> dict[str, torch.Tensor] | None:
+        """The counterfactual probe of the mask models: the t+1 s speed (km/h) predicted with
+        one class's confidence mask zeroed at every history step, per class of
+        :data:`PROBED_CLASSES`; None for a model without masks."""
+        if "masks" not in self.net.inputs:
+            return None
+        out = {}
+        for name in PROBED_CLASSES:
+            masks = batch["masks"].clone()
+            masks[:, :, CITYSCAPES_CLASSES.index(name)] = 0.0
+            drivelet = self.net({**batch, "masks": masks}).drivelet_real
+            out[name.replace(" ", "_")] = drivelet[:, 0, 1].cpu()
+        return out
 
     def configure_optimizers(self) -> dict:
         optimizer = torch.optim.Adam(trainable(self.net), lr=self.lr)
