@@ -6,9 +6,10 @@ world: embedded
 # your own Drive360 copy (data/drive360_source, tracked by data.dvc: docs/drive360_source.md).
 world_input: conf/world
 # The experiments that `dvc repro` trains and evaluates (attention_no_recovery: attention
-# without the recovery streams of conf/world/<world>.yaml `recovery`).
+# without the recovery streams of conf/world/<world>.yaml `recovery`; attention_oracle: on
+# the ground-truth label masks, the upper bound of the masks).
 experiments: [camera, render, maps_only, semantic, segmask, attention, humanlike, full,
-  xu2017, hecker2018, attention_no_recovery]
+  xu2017, hecker2018, attention_no_recovery, attention_oracle]
 # Seeds every experiment trains (and is evaluated) with; Table II reports the mean and the std
 # across them, and the claims' verdicts weigh differences against it (Welch's t-test: about
 # 5 seeds per arm detect a 3-point gap in H). `dvc exp run -S 'seeds=[0]'` for one seed (a

@@ -59,10 +59,11 @@ PAPER_EXPERIMENTS = {
     "humanlike": "7",
     "full": "8",
 }
-# + the ablation's model and attention without the recovery streams
+# + the ablation's model, attention without the recovery streams and on the oracle's masks
 EXPERIMENTS = {**PAPER_EXPERIMENTS, "semantic_only": "-",
-               "attention_no_recovery": "6 (no recovery streams)"}  # fmt: skip
-ATTENDING = {"attention", "full", "attention_no_recovery"}
+               "attention_no_recovery": "6 (no recovery streams)",
+               "attention_oracle": "6 (oracle masks)"}  # fmt: skip
+ATTENDING = {"attention", "full", "attention_no_recovery", "attention_oracle"}
 HUMAN_LIKE = {"humanlike", "full"}
 B, K, FEATURES = 2, 2, feature_dim()  # tiny size: 64x36 camera, 48x48 renders (conf/size/tiny.yaml)
 

@@ -13,6 +13,7 @@ from semdrive.perception.cache import (
     FlowEstimator,
     PerceptionCache,
     backbone_and_masks,
+    label_masks,
     perception_stage,
 )
 from semdrive.perception.segmentation import SegmentationNet, load_segmentation, save_checkpoint
@@ -93,3 +94,49 @@ def test_reading_a_history_and_a_missing_frame(cached: tuple[Path, dict]) -> Non
         cache.read("nowhere_00", 0, [0], ["masks"])
     with pytest.raises(FileNotFoundError, match="perception stage"):
         PerceptionCache(root / "missing")
+
+
+def test_label_masks_are_the_class_shares_of_each_cell() -> None:
+    label = np.zeros((4, 8), np.uint8)  # 2 x 2 cells of 2 x 4 pixels at mask size (2, 2)
+    label[:, 4:] = 13  # the right half is car
+    label[0, :2] = 255  # void pixels count for no class
+    label[3, 6:] = 6  # a quarter of the bottom-right cell is traffic light
+    masks = label_masks(label, 19, (2, 2))
+    assert masks.shape == (19, 2, 2) and masks.dtype == np.uint8
+    assert masks[0, 0, 0] == round(255 * 6 / 8) and masks[0, 1, 0] == 255  # road, left
+    assert masks[13, 0, 1] == 255 and masks[13, 1, 1] == round(255 * 6 / 8)
+    assert masks[6, 1, 1] == round(255 * 2 / 8)
+    assert masks[:, 0, 0].sum() == round(255 * 6 / 8)  # the void quarter is in no class
+
+
+def test_the_cache_holds_the_oracle_masks_of_the_label_images(cached: tuple[Path, dict]) -> None:
+    root, info = cached
+    cache = PerceptionCache(root / "perception")
+    oracle = np.load(root / "perception" / "city_00" / "label_masks.npy")
+    assert oracle.shape == (11, 19, 9, 16) and oracle.dtype == np.uint8
+    assert info["routes"]["city_00"]["labels_missing"] == 0
+    shares = oracle.astype(int).sum(axis=1)  # (11, 9, 16): the pixels with a class, x 255
+    assert np.abs(shares[:, :-1] - 255).max() <= 19  # every pixel has a class ...
+    assert np.abs(shares[:, -1] - 64).max() <= 19  # ... but the void bonnet's 3 of 4 rows
+    arrays = cache.read("city_00", 0, [0, 2], ["label_masks", "masks"])
+    assert arrays["label_masks"].shape == arrays["masks"].shape == (2, 19, 9, 16)
+
+
+def test_the_decoder_reads_the_oracle_masks_as_the_masks_key(cached: tuple[Path, dict]) -> None:
+    from semdrive.dataset.datamodule import SampleDecoder
+
+    root, _ = cached
+    cache = PerceptionCache(root / "perception")
+    norm = {"steering_deg": {"mean": 0.0, "std": 1.0}, "speed_kmh": {"mean": 0.0, "std": 1.0}}
+    meta = {"route": "city_00", "chapter": 0, "frame": 8}
+    decoders = {
+        source: SampleDecoder(norm, 2, cache=cache, cached=("masks",), stride=2, masks_from=source)
+        for source in ("network", "labels")
+    }
+    expected = cache.read("city_00", 0, [6, 8], ["masks", "label_masks"])
+    np.testing.assert_array_equal(decoders["network"].from_cache(meta)["masks"], expected["masks"])
+    np.testing.assert_array_equal(
+        decoders["labels"].from_cache(meta)["masks"], expected["label_masks"]
+    )
+    with pytest.raises(ValueError, match="masks_from must be one of"):
+        SampleDecoder(norm, 2, cache=cache, cached=("masks",), masks_from="oracle")

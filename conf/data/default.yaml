@@ -23,5 +23,7 @@ train_every_n_frames: ${world.pipeline.every_n_frames.train}
 val_every_n_frames: ${world.pipeline.every_n_frames.val}
 test_every_n_frames: ${world.pipeline.every_n_frames.test}   # the evaluation's
 drop_feature_groups: []     # feature-group ablation: groups 1-6 of Table I read as zeros
+masks_from: network         # network: the segmentation network's masks; labels: the oracle's
+                            # (ground-truth label shares: conf/experiment/attention_oracle.yaml)
 recovery_routes: true       # train on the recovery streams too (world.recovery); false: the
                             # recorded routes only (conf/experiment/attention_no_recovery.yaml)

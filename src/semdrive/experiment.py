@@ -122,13 +122,18 @@ def model_record(
     return {
         "experiment": str(cfg.experiment.name),
         "model": OmegaConf.to_container(_with_stats(cfg, stats).model, resolve=True),
-        "data": {"history": int(datamodule.history), "stride": int(datamodule.stats.stride)},
+        "data": {
+            "history": int(datamodule.history),
+            "stride": int(datamodule.stats.stride),
+            "masks_from": str(datamodule.masks_from),
+        },
     }
 
 
 def load_trained_module(checkpoint: str | Path) -> tuple[LightningModule, dict[str, Any]]:
     """A trained module from its checkpoint alone (no config, no training data), and the
-    checkpoint's data contract (``history``, ``stride``). Driving and export load this way."""
+    checkpoint's data contract (``history``, ``stride``, ``masks_from``). Driving and export
+    load this way."""
     import torch
 
     from semdrive.contracts import MODEL_RECORD_KEY

@@ -32,7 +32,7 @@ from torch.utils.data import Dataset
 
 from semdrive.contracts import ShardStats
 from semdrive.dataset.index import SampleIndex, decode_image
-from semdrive.perception.cache import PerceptionCache
+from semdrive.perception.cache import ORACLE_ARRAY, PerceptionCache
 from semdrive.recording.schema import is_recovery_route
 
 log = logging.getLogger(__name__)
@@ -56,6 +56,9 @@ def _image(data: bytes, size: tuple[int, int] | None) -> torch.Tensor:
 
 IMAGE_KEYS = ("camera", "here", "tomtom", "masks")  # uint8 while loading
 CACHE_KEYS = {"camera_features": "features", "flow": "flow", "masks": "masks"}  # batch: cache
+#: Where the "masks" batch key comes from: the segmentation network's confidence masks, or
+#: the oracle's shares of the ground-truth label pixels (data.masks_from).
+MASK_ARRAYS = {"network": "masks", "labels": ORACLE_ARRAY}
 
 
 def images_to_float(batch: dict[str, Any]) -> dict[str, Any]:
@@ -82,8 +85,12 @@ class SampleDecoder:
         cache: PerceptionCache | None = None,
         cached: tuple[str, ...] = (),
         stride: int = 1,
+        masks_from: str = "network",
     ) -> None:
         self.history = history
+        if masks_from not in MASK_ARRAYS:
+            raise ValueError(f"masks_from must be one of {sorted(MASK_ARRAYS)}, not {masks_from!r}")
+        self.cache_arrays = {**CACHE_KEYS, "masks": MASK_ARRAYS[masks_from]}
         self.camera = camera
         unknown = sorted(set(cached) - set(CACHE_KEYS))
         if unknown:
@@ -142,7 +149,7 @@ class SampleDecoder:
     def from_cache(self, meta: Mapping[str, Any]) -> dict[str, torch.Tensor]:
         """The cached arrays of the sample's K history frames (frame t last)."""
         frames = self.history_frames(meta)
-        names = [CACHE_KEYS[key] for key in self.cached]
+        names = [self.cache_arrays[key] for key in self.cached]
         arrays = self.cache.read(str(meta["route"]), int(meta["chapter"]), frames, names)
         out = {}
         for key, name in zip(self.cached, names, strict=True):
@@ -264,9 +271,11 @@ class ShardDataModule(L.LightningDataModule):
         cached: tuple[str, ...] = (),
         samples_dir: str | Path | None = None,
         recovery_routes: bool = True,
+        masks_from: str = "network",
     ) -> None:
         super().__init__()
         self.recovery_routes = recovery_routes
+        self.masks_from = masks_from
         self.samples_dir = Path(samples_dir) if samples_dir is not None else None
         self.shards_dir = Path(shards_dir)
         self.batch_size = batch_size
@@ -316,7 +325,7 @@ class ShardDataModule(L.LightningDataModule):
         self.decoder = SampleDecoder(
             self.normalisation, self.history, self.camera_size, self.render_size, renders,
             camera, self.dropped, self.perception, cached,
-            self.stats.stride,
+            self.stats.stride, self.masks_from,
         )  # fmt: skip
 
     def select_inputs(self, inputs: Sequence[str]) -> None:

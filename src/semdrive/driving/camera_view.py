@@ -4,7 +4,9 @@ perception computed from it exactly as the perception stage computed it from the
 Per step: the camera renders the scene (the chapter's lighting, seeded sensor noise), the frame
 goes through the recording's JPEG round trip (the models were trained on decoded JPEGs), and —
 on the steps the model reads — the segmentation network gives the pooled backbone features and
-the confidence masks, and OpenCV's DIS flow is taken from the previous step's frame.
+the confidence masks (or, for a model trained on the oracle's masks, the label image's class
+shares: ``masks_from="labels"``), and OpenCV's DIS flow is taken from the previous step's
+frame.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import cv2
 import numpy as np
 import torch
 
-from semdrive.perception.cache import CacheSpec, FlowEstimator, backbone_and_masks
+from semdrive.perception.cache import CacheSpec, FlowEstimator, backbone_and_masks, label_masks
 from semdrive.perception.segmentation import FrozenSegmentation
 from semdrive.sensors.camera import CameraRenderer
 from semdrive.world.state import AgentState
@@ -47,8 +49,10 @@ class CameraView:
         spec: CacheSpec,
         jpeg_quality: int = 90,
         rate_hz: float = 10.0,
+        masks_from: str = "network",
     ) -> None:
         self.renderer = renderer
+        self.masks_from = masks_from
         self.photometric = dict(photometric)
         self.rng = rng
         self.keys = tuple(keys)
@@ -75,7 +79,7 @@ class CameraView:
         perceive: bool,
     ) -> CameraFrame:
         """Render the frame at the ego's pose; with ``perceive`` also the model's inputs."""
-        rgb, _ = self.renderer.render(
+        rgb, label = self.renderer.render(
             x_m, y_m, heading_rad, agents, signal_states, photometric=self.photometric,
             rng=self.rng,
         )  # fmt: skip
@@ -101,5 +105,9 @@ class CameraView:
                 # the cache stores float16 features and uint8 masks: round the same way
                 inputs["camera_features"] = pooled[0].half().float().numpy()
                 inputs["masks"] = (confidence[0] * 255.0).round_().to(torch.uint8).numpy()
+            if "masks" in self.keys and self.masks_from == "labels":
+                inputs["masks"] = label_masks(
+                    label, int(inputs["masks"].shape[0]), self.spec.mask_size
+                )
         self.previous_grey = grey
         return CameraFrame(rgb, inputs)

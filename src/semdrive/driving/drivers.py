@@ -125,15 +125,24 @@ class ModelDriver:
     """A trained driving model with its rolling input history.
 
     ``spacing``: steps between the model's history entries as pushed (the shards' history
-    stride divided by how often the harness perceives)."""
+    stride divided by how often the harness perceives); ``masks_from``: where its training
+    masks came from (the checkpoint's data contract: ``network`` or the oracle's ``labels``),
+    which the camera view computes the same way."""
 
     mode: Mode = "model"
     kind = "model"
 
     def __init__(
-        self, net: DrivingModel, history: int, spacing: int, name: str, seed: int | None = None
+        self,
+        net: DrivingModel,
+        history: int,
+        spacing: int,
+        name: str,
+        seed: int | None = None,
+        masks_from: str = "network",
     ) -> None:
         self.net = net.eval()
+        self.masks_from = masks_from
         self.history = history
         self.spacing = spacing
         self.name = name
@@ -191,4 +200,5 @@ def load_model_driver(cfg: DictConfig, perceive_every_n_steps: int) -> ModelDriv
         stride // perceive_every_n_steps,
         str(cfg.experiment.name),
         int(cfg.seed),
+        str(contract.get("masks_from", "network")),
     )

@@ -190,6 +190,7 @@ def _camera_view(
         world.camera, lighting.get(chapter.chapter, {}), rngs.render, keys=driver.camera_keys,
         segmentation=segmentation, spec=spec, jpeg_quality=int(camera_cfg["jpeg_quality"]),
         rate_hz=float(world_cfg["sensors"]["rate_hz"]),
+        masks_from=getattr(driver, "masks_from", "network"),
     )  # fmt: skip
 
 

@@ -11,6 +11,10 @@ the frozen perception once per recorded frame and writes, per route, what the mo
   paper starts its camera ResNet from pretrained weights too.
 * ``masks``: the 19 softmax confidence masks at ``mask_size``, uint8 (confidence x 255):
   the input of the segmentation-mask and attention models.
+* ``label_masks`` (the oracle; only where the recordings have label images, as the embedded
+  world's do): each class's share of the ground-truth label pixels of a mask cell, uint8
+  (share x 255), the masks a perfect segmentation would give at ``mask_size``: the upper
+  bound of what the mask models can read (``data.masks_from=labels``).
 * ``flow``: dense optical flow from the previous frame (OpenCV's DIS, 0.1 s at 10 Hz) at
   ``mask_size``, in frame widths per second, float16; zeros on a chapter's first frame. A
   frozen network pooled per frame hides motion, which the paper's end-to-end ResNet learns
@@ -21,6 +25,7 @@ Layout under ``out_dir``::
     <route>/frames.npy    (N, 2) int64: chapter, frame number of each row
     <route>/features.npy  (N, C, gh, gw) float16
     <route>/masks.npy     (N, 19, mh, mw) uint8
+    <route>/label_masks.npy (N, 19, mh, mw) uint8, where the recordings have labels
     <route>/flow.npy      (N, 2, mh, mw) float16
     perception.json       shapes, the network, timings, skipped frames
 
@@ -48,11 +53,12 @@ from semdrive.contracts import PERCEPTION_FILE
 from semdrive.io import atomic_dir, write_json
 from semdrive.perception.segmentation import FrozenSegmentation, load_segmentation
 from semdrive.recording.reader import read_recordings
-from semdrive.recording.schema import CAMERA_FRONT
+from semdrive.recording.schema import CAMERA_FRONT, CAMERA_FRONT_LABEL
 
 log = logging.getLogger(__name__)
 CACHE_FILE = PERCEPTION_FILE  # semdrive.contracts: the one name of the file
-ARRAYS = ("features", "masks", "flow")
+ARRAYS = ("features", "masks", "flow")  # every cache has these
+ORACLE_ARRAY = "label_masks"  # where the recordings have label images
 
 
 @dataclass(frozen=True)
@@ -111,6 +117,18 @@ class FlowEstimator:
         return flow.transpose(2, 0, 1).astype(np.float16)
 
 
+def label_masks(label: np.ndarray, num_classes: int, mask_size: tuple[int, int]) -> np.ndarray:
+    """(num_classes, mh, mw) uint8: each class's share of a label image's pixels (class ids;
+    void and unknown ids count for none) per cell of ``mask_size`` (width, height), x 255."""
+    one_hot = (label[..., None] == np.arange(num_classes, dtype=label.dtype)).astype(np.float32)
+    shares = cv2.resize(one_hot, tuple(mask_size), interpolation=cv2.INTER_AREA)
+    return (
+        np.round(shares.reshape(mask_size[1], mask_size[0], num_classes) * 255.0)
+        .astype(np.uint8)
+        .transpose(2, 0, 1)
+    )
+
+
 def _read_rgb(path: Path, size: tuple[int, int]) -> np.ndarray | None:
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if bgr is None:
@@ -128,12 +146,16 @@ def cache_route(
     out: Path,
     only: set[tuple[int, int]] | None = None,
 ) -> dict[str, int]:
-    """Write one route's arrays; return frame counts (cached, skipped unreadable). ``only``:
-    the (chapter, frame) pairs to cache, else every ``frame_step``-th frame."""
+    """Write one route's arrays; return frame counts (cached, skipped unreadable, label images
+    missing). ``only``: the (chapter, frame) pairs to cache, else every ``frame_step``-th
+    frame."""
     rows = rows.sort_values(["chapter", "frame"], kind="stable")
     flow = FlowEstimator(spec.mask_size)
     kept: list[tuple[int, int]] = []
     features, masks, flows = [], [], []
+    with_labels = CAMERA_FRONT_LABEL in rows and rows[CAMERA_FRONT_LABEL].notna().any()
+    oracle: list[np.ndarray] = []
+    labels_missing = 0
     pending: list[np.ndarray] = []
     previous: tuple[int, int, np.ndarray] | None = None  # chapter, frame, grey
     skipped = 0
@@ -170,6 +192,13 @@ def cache_route(
         flows.append(flow(previous[2] if follows else None, grey))
         previous = (chapter, frame, grey)
         kept.append((chapter, frame))
+        if with_labels:  # a missing label image: no class anywhere (counted)
+            label_file = rows[CAMERA_FRONT_LABEL].iat[i]
+            label = cv2.imread(str(root / str(label_file)), cv2.IMREAD_UNCHANGED)
+            if label is None or label.ndim != 2:
+                labels_missing += 1
+                label = np.full((spec.image_size[1], spec.image_size[0]), 255, np.uint8)
+            oracle.append(label_masks(label, segmentation.num_classes, spec.mask_size))
         pending.append(rgb)
         if len(pending) == spec.batch_size:
             run_network()
@@ -180,7 +209,10 @@ def cache_route(
     np.save(out / "features.npy", np.concatenate(features) if features else np.zeros((0,)))
     np.save(out / "masks.npy", np.concatenate(masks) if masks else np.zeros(empty_masks, np.uint8))
     np.save(out / "flow.npy", np.stack(flows) if flows else np.zeros((0, 2), np.float16))
-    return {"frames": len(kept), "skipped": skipped}
+    if with_labels:
+        stacked = np.stack(oracle) if oracle else np.zeros(empty_masks, np.uint8)
+        np.save(out / f"{ORACLE_ARRAY}.npy", stacked)
+    return {"frames": len(kept), "skipped": skipped, "labels_missing": labels_missing}
 
 
 def write_cache(
@@ -302,7 +334,11 @@ class PerceptionCache:
                 raise KeyError(f"route {route!r} is not in the perception cache {self.folder}")
             frames = np.load(folder / "frames.npy")
             index = {(int(c), int(f)): i for i, (c, f) in enumerate(frames)}
-            arrays = {name: np.load(folder / f"{name}.npy", mmap_mode="r") for name in ARRAYS}
+            names = [
+                *ARRAYS,
+                *([ORACLE_ARRAY] if (folder / f"{ORACLE_ARRAY}.npy").is_file() else []),
+            ]
+            arrays = {name: np.load(folder / f"{name}.npy", mmap_mode="r") for name in names}
             self._routes[route] = (index, arrays)
         return self._routes[route]
 
@@ -324,6 +360,12 @@ class PerceptionCache:
         DataModule counts and skips like any unreadable sample.
         """
         index, arrays = self._route(route)
+        absent = sorted(set(names) - set(arrays))
+        if absent:
+            raise ValueError(
+                f"{route}: the perception cache {self.folder} has no {absent} (label masks "
+                "need recordings with label images)"
+            )
         try:
             rows = [index[(int(chapter), int(f))] for f in frames]
         except KeyError as error:
