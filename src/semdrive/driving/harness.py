@@ -180,6 +180,9 @@ class DriveLog:
         )  # fmt: skip
 
 
+ROUTE_MATCH_M = 10.0  # the ego is put on its route's lanes when one is this close
+
+
 class _Ego:
     """The ego in SUMO under the harness's hands."""
 
@@ -188,13 +191,25 @@ class _Ego:
         self.length_m = length_m
 
     def place(self, state: VehicleState, keep_speed: bool = True) -> None:
-        """Put the ego's centre at the state's pose (free placement) at its speed; without
-        ``keep_speed`` SUMO's own driver takes over again from there."""
+        """Put the ego's centre at the state's pose at its speed; without ``keep_speed`` SUMO's
+        own driver takes over again from there.
+
+        SUMO places the ego on a lane of its route within ``ROUTE_MATCH_M`` (keepRoute=1),
+        else on any lane (keepRoute=2, which replaces the route). Free placement everywhere
+        put a car crossing a junction cluster onto an internal lane of another turn, driving
+        against it, and libsumo then crashed in its next step (a segmentation fault, measured
+        2026-12-21 on helsinki_03:1, deterministic; with route placement the chapter drives
+        through)."""
         half = 0.5 * self.length_m
         fx = state.x_m + half * math.cos(state.heading_rad)
         fy = state.y_m + half * math.sin(state.heading_rad)
         angle = (90.0 - math.degrees(state.heading_rad)) % 360.0
-        self.ls.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, angle, keepRoute=2)
+        try:
+            self.ls.vehicle.moveToXY(
+                EGO_ID, "", -1, fx, fy, angle, keepRoute=1, matchThreshold=ROUTE_MATCH_M
+            )
+        except self.ls.TraCIException:  # off its route: anywhere
+            self.ls.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, angle, keepRoute=2)
         self.ls.vehicle.setSpeed(EGO_ID, max(0.0, state.speed_mps) if keep_speed else -1.0)
 
     def follow_route(self, edges: tuple[str, ...]) -> None:
