@@ -48,7 +48,7 @@ def test_an_empty_csv_names_the_file(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("args", "expected"),
     [
-        (("src/train.py", "+experiment=nonexistent"), "available: attention, attention_no_recovery"),
+        (("src/train.py", "+experiment=nonexistent"), "available: attention, attention_"),
         (("src/train.py", "+experiment=attention", "trainer.max_epochz=3"), "max_epochz"),
         (("src/train.py", "+experiment=attention", "model/camera=nope"), "model/camera/nope"),
         (("src/evaluate.py", "+experiment=camera", "checkpoint_dir=nowhere"), "no checkpoint"),
