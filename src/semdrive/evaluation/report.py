@@ -363,8 +363,9 @@ def _markdown(table: pd.DataFrame, counts: dict[str, int], title: str) -> str:
         f"# {title}\n\nA_δ: MSE of the steering-wheel angle at t+1 s (deg²); A_v: MSE of the "
         "speed at t+1 s ((km/h)²); H: human-likeness (%), the paper's reading: the human's "
         "2 s window (t+1..t+3 s) and the model's t+1 s predictions made at t, t+1, t+2 s "
-        "in the same of 50 k-means clusters; H forecast: the model's t+1..t+3 s forecast "
-        "made at t alone in the human window's cluster; the last columns: share of speed "
+        "in the same one of the world's k-means clusters (`pipeline.n_clusters`); H "
+        "forecast: the model's t+1..t+3 s forecast made at t alone in the human window's "
+        "cluster; the last columns: share of speed "
         "predictions within 1 m/s of the human within 80 m of a crosswalk, traffic light, "
         f"yield sign. Test samples: {count_text}.\n\n"
         + shown.to_markdown(index=False, disable_numparse=True)
