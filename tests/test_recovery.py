@@ -16,12 +16,15 @@ from semdrive.world.simulate import RouteRandomness
 RATE_HZ = 10.0
 
 
-def route_path(seconds: float = 200.0, speed_mps: float = 10.0):
+def route_path(
+    seconds: float = 200.0, speed_mps: float = 10.0, stop_s: tuple[float, float] = (0.0, 0.0)
+):
     """A straight road, a 90 deg left turn of 20 m radius and a long right bend, driven at
-    ``speed_mps``; (path, speeds)."""
+    ``speed_mps`` but standing from ``stop_s[0]`` for ``stop_s[1]`` seconds; (path, speeds)."""
     n = int(seconds * RATE_HZ)
-    speed = np.full(n, speed_mps)
-    s = np.arange(n) * speed_mps / RATE_HZ
+    time_s = np.arange(n) / RATE_HZ
+    speed = np.where((time_s >= stop_s[0]) & (time_s < stop_s[0] + stop_s[1]), 0.0, speed_mps)
+    s = np.concatenate([[0.0], np.cumsum(speed[:-1]) / RATE_HZ])
     grid = np.linspace(0.0, s[-1] + 10.0, 100_000)
     curvature = np.where((grid > 300) & (grid < 300 + np.pi / 2 * 20), 1 / 20, 0.0)
     curvature += np.where((grid > 800) & (grid < 1200), -1 / 200, 0.0)
@@ -62,6 +65,18 @@ def test_noise_pushes_the_car_off_the_path_and_the_labels_steer_it_back() -> Non
     assert np.corrcoef(drive.offset_m[:-lead], correction)[0, 1] < -0.5
     figures = drive.figures()
     assert figures["offset_m_max"] == pytest.approx(offset.max(), abs=0.01)
+
+
+def test_a_long_stand_at_a_light_does_not_lose_the_path() -> None:
+    # 20 s standing (200 frames at one place) just before the 90 deg turn, then on
+    path, speed = route_path(seconds=260.0, stop_s=(28.0, 20.0))
+    rows = np.arange(len(speed))
+    drive = drive_chapter(
+        path, rows, speed, RATE_HZ, RecoverySettings(), CanConfig(), np.random.default_rng(1)
+    )
+    assert np.abs(drive.offset_m).max() < 2.3
+    gap = np.hypot(drive.x - path.x, drive.y - path.y)  # the same frame's human pose
+    assert gap.max() < 2.5
 
 
 def test_only_training_chapters_are_redriven_every_nth() -> None:

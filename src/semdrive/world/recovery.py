@@ -4,12 +4,13 @@ with the command that brings the car back (DART, Laskey et al. 2017).
 Every recorded frame is on the driven path with the path's own heading, so nothing in the
 training data shows a model what to do once it is off the path, and a model that drives in
 closed loop leaves the lane within seconds. A recovery stream re-drives a chapter of a
-training route at the human's pace (the same arc-length steps, so the recorded traffic and
-signals stay in step) while an Ornstein-Uhlenbeck noise on the steering wheel pushes the car
-off the path. The label of each frame is the noise-free command at that pose: the human's
-own steering-wheel angle there (the path's curvature ahead, as the CAN derives it) plus a
-pure-pursuit correction (Coulter 1992) of the lateral offset and heading error; on the path
-it is exactly the human's command. Noise pauses while the car is beyond ``max_offset_m`` or
+training route at the human's pace (each frame's projection on the path at the human's
+station of that frame, so the recorded traffic and signals stay in step) while an
+Ornstein-Uhlenbeck noise on the steering wheel pushes the car off the path. The label of
+each frame is the noise-free command at that pose: the human's own steering-wheel angle
+there (the path's curvature ahead, as the CAN derives it) plus a pure-pursuit correction
+(Coulter 1992) of the lateral offset and heading error; on the path it is exactly the
+human's command. Noise pauses while the car is beyond ``max_offset_m`` or
 ``max_heading_error_deg``, so the correction alone brings it back from there.
 
 The simulate stage renders the stream's frames with the route's recorded traffic and writes
@@ -32,7 +33,9 @@ from semdrive.sensors.can import CanConfig, curvature_for_wheel_deg, wheel_deg_f
 from semdrive.world.path import SmoothPath
 from semdrive.world.probes import held_out
 
-PROJECTION_WINDOW = (-20, 80)  # path samples around the last match searched for the nearest
+#: Metres of path, behind and ahead of the last match, searched for the nearest point: by
+#: distance, not by samples (a car standing at a light puts hundreds of samples in one place).
+PROJECTION_WINDOW_M = (-20.0, 60.0)
 
 
 @dataclass(frozen=True)
@@ -41,7 +44,9 @@ class RecoverySettings:
 
     chapters_every: int = 2  # every n-th training chapter of a route (1: all of them)
     # Noise and correction: on a synthetic 10 m/s route these give lateral offsets up to
-    # about 1.8 m (95th percentile 1.6 m) and heading errors of 5 deg at the 95th percentile.
+    # about 1.8 m (95th percentile 1.6 m) and heading errors of 5 deg at the 95th percentile;
+    # on the embedded world's routes, largest offsets 1.7-2.1 m in the city and 2.2-3.3 m on
+    # rural roads at 70-90 km/h (the same wheel noise bends a faster car's path more).
     wheel_noise_deg: float = 45.0  # stationary std of the steering-wheel noise
     noise_time_constant_s: float = 1.0  # its correlation time
     max_offset_m: float = 1.6  # beyond this lateral offset the noise pauses ...
@@ -108,11 +113,13 @@ class RecoveryDrive:
         return SmoothPath(distance_m, self.x, self.y, self.heading_rad, self.curvature_1pm)
 
 
-def _project(path: SmoothPath, x: float, y: float, near: int) -> tuple[int, float, float]:
-    """(segment index, station m, signed offset m) of the nearest point of the path's
-    polyline to (x, y) among the segments around ``near``."""
-    lo = max(near + PROJECTION_WINDOW[0], 0)
-    hi = min(near + PROJECTION_WINDOW[1], len(path.x) - 1)
+def _project(path: SmoothPath, x: float, y: float, near_m: float) -> tuple[float, float]:
+    """(station m, signed offset m) of the nearest point of the path's polyline to (x, y)
+    among the segments within :data:`PROJECTION_WINDOW_M` of the station ``near_m``."""
+    behind, ahead = PROJECTION_WINDOW_M
+    lo = max(int(np.searchsorted(path.distance_m, near_m + behind, side="right")) - 1, 0)
+    hi = min(int(np.searchsorted(path.distance_m, near_m + ahead)) + 1, len(path.x) - 1)
+    hi = max(hi, min(lo + 1, len(path.x) - 1))
     ax, ay = path.x[lo:hi], path.y[lo:hi]
     dx, dy = path.x[lo + 1 : hi + 1] - ax, path.y[lo + 1 : hi + 1] - ay
     length2 = np.maximum(dx * dx + dy * dy, 1e-12)
@@ -123,7 +130,7 @@ def _project(path: SmoothPath, x: float, y: float, near: int) -> tuple[int, floa
     station = path.distance_m[j] + t[best] * (path.distance_m[j + 1] - path.distance_m[j])
     heading = path.heading_rad[j] + t[best] * (path.heading_rad[j + 1] - path.heading_rad[j])
     offset = -(x - px[best]) * math.sin(heading) + (y - py[best]) * math.cos(heading)
-    return j, float(station), float(offset)
+    return float(station), float(offset)
 
 
 def drive_chapter(
@@ -145,10 +152,10 @@ def drive_chapter(
     max_heading = math.radians(settings.max_heading_error_deg)
     out = {k: np.zeros(n) for k in ("x", "y", "heading", "kappa", "command", "offset", "error")}
     x, y, heading = float(path.x[rows[0]]), float(path.y[rows[0]]), float(path.heading_rad[rows[0]])
-    near, noise_deg = int(rows[0]), 0.0
+    station, noise_deg = float(path.distance_m[rows[0]]), 0.0
     commanded: list[float] = []  # curvature commanded per frame (the car follows it `lead` later)
     for i, row in enumerate(rows):
-        near, station, offset = _project(path, x, y, near)
+        station, offset = _project(path, x, y, station)
         path_heading = float(np.interp(station, path.distance_m, path.heading_rad))
         error = math.remainder(heading - path_heading, math.tau)
         v = float(speed_mps[row])
@@ -170,8 +177,10 @@ def drive_chapter(
         out["x"][i], out["y"][i], out["heading"][i] = x, y, heading
         out["kappa"][i], out["command"][i] = kappa, command
         out["offset"][i], out["error"][i] = offset, error
-        if i + 1 < n:  # the human's arc-length step, along the arc of this curvature
-            ds = float(path.distance_m[rows[i + 1]] - path.distance_m[row])
+        if i + 1 < n:  # to the human's next station along the path, along this curvature's arc
+            # (an angled car covers more ground per metre of path; never backwards)
+            to_go = float(path.distance_m[rows[i + 1]]) - station
+            ds = max(to_go, 0.0) / max(math.cos(error), 0.5)
             turn = kappa * ds
             x += ds * math.cos(heading + 0.5 * turn)
             y += ds * math.sin(heading + 0.5 * turn)
